@@ -1,0 +1,58 @@
+# Two commands do all the set-up: `make demo` and `make test`. Both create .venv and install
+# graspd (and the Debian libraries its dependencies load) on first use; afterwards they are quick.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.graspd-installed
+# Debian packages the Python wheels load at import time: open3d links libusb (RealSense support).
+DEB_PACKAGES := libusb-1.0-0
+# pytest arguments; `make test-all` also runs the trials marked slow.
+PYTEST_ARGS ?= -m "not slow"
+
+.PHONY: demo test test-all lint bench setup sysdeps clean
+
+demo: setup
+	$(VENV)/bin/graspd demo
+
+test: setup
+	$(PY) -m pytest $(PYTEST_ARGS)
+
+test-all: PYTEST_ARGS :=
+test-all: test
+
+lint: setup
+	$(VENV)/bin/ruff check .
+
+bench: setup
+	$(VENV)/bin/graspd bench model
+
+setup: sysdeps $(STAMP)
+
+# Installs what is missing when running as root; otherwise names the command to run.
+sysdeps:
+	@missing=""; \
+	for p in $(DEB_PACKAGES); do \
+	  dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "install ok installed" || missing="$$missing $$p"; \
+	done; \
+	if [ -n "$$missing" ]; then \
+	  if [ "$$(id -u)" = 0 ]; then \
+	    echo "graspd: installing Debian packages:$$missing"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null \
+	      || { echo "graspd: apt-get install$$missing failed" >&2; exit 1; }; \
+	  else \
+	    echo "graspd: missing Debian packages:$$missing" >&2; \
+	    echo "graspd: run 'sudo apt-get install$$missing' (or run make as root), then try again" >&2; \
+	    exit 1; \
+	  fi; \
+	fi
+
+$(STAMP): pyproject.toml
+	@$(PYTHON) -c 'import sys; sys.exit(sys.version_info < (3, 11))' \
+	  || { echo "graspd: needs Python >= 3.11 (set PYTHON=...)" >&2; exit 1; }
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[dev]'
+	touch $@
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache .hypothesis

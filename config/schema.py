@@ -1,0 +1,383 @@
+"""The typed settings graspd runs on, one frozen dataclass per TOML table.
+
+Fields declare type and range only; values come from `graspd.toml` (the one source of truth),
+validated by `config.loader`. `perception/` and `planning/` receive the views built by
+`GraspdSettings.for_perception()` and `.for_planning()` and nothing else of the service.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Literal
+
+from config.loader import bounds, build, load_raw
+
+Vec3 = tuple[float, float, float]
+Problems = Iterable[tuple[str, str]]
+
+CAMERA_MOUNTS = ("front", "wrist", "top", "fixed")
+
+
+def _norm(v: Vec3) -> float:
+    return math.sqrt(sum(c * c for c in v))
+
+
+@dataclass(frozen=True)
+class HandSettings:
+    side: Literal["left", "right"]
+    urdf_left: Path
+    urdf_right: Path
+    fingertip_radius_m: float = field(metadata=bounds(gt=0.0, le=0.03))
+
+    @property
+    def urdf(self) -> Path:
+        return self.urdf_left if self.side == "left" else self.urdf_right
+
+    def check(self) -> Problems:
+        for key in ("urdf_left", "urdf_right"):
+            path: Path = getattr(self, key)
+            if not path.is_file():
+                yield key, f"no such URDF file: {path}"
+
+
+@dataclass(frozen=True)
+class ActuatorLimits:
+    """Limits of each of the 7 actuated joints; Ruckig enforces them, the driver clips."""
+
+    measured: bool
+    max_velocity_rad_s: float = field(metadata=bounds(gt=0.0, le=50.0))
+    max_acceleration_rad_s2: float = field(metadata=bounds(gt=0.0, le=5000.0))
+    max_jerk_rad_s3: float = field(metadata=bounds(gt=0.0, le=1e6))
+    max_effort_nm: float = field(metadata=bounds(gt=0.0, le=20.0))
+    max_fingertip_force_n: float = field(metadata=bounds(gt=0.0, le=50.0))
+
+
+@dataclass(frozen=True)
+class WorkspaceSettings:
+    """The reachable workspace, a box in the hand frame, and the nominal grasp centre in it."""
+
+    crop_min_m: Vec3 = field(metadata=bounds(ge=-1.0, le=1.0))
+    crop_max_m: Vec3 = field(metadata=bounds(ge=-1.0, le=1.0))
+    nominal_grasp_centre_m: Vec3 = field(metadata=bounds(ge=-1.0, le=1.0))
+
+    def check(self) -> Problems:
+        for i, axis in enumerate("xyz"):
+            if self.crop_min_m[i] >= self.crop_max_m[i]:
+                yield f"crop_max_m[{i}]", f"must exceed crop_min_m[{i}] along {axis}"
+            c = self.nominal_grasp_centre_m[i]
+            if not self.crop_min_m[i] <= c <= self.crop_max_m[i]:
+                yield f"nominal_grasp_centre_m[{i}]", "must lie inside the crop box"
+
+
+@dataclass(frozen=True)
+class CameraMount:
+    """Where a camera sits: `frame = "hand"` moves with the hand (positions for the left hand;
+    the right hand's are mirrored, y negated); `frame = "world"` is fixed in the world, relative
+    to the hand base's nominal position, world axes."""
+
+    frame: Literal["hand", "world"]
+    position_m: Vec3 = field(metadata=bounds(ge=-3.0, le=3.0))
+    look_at_m: Vec3 = field(metadata=bounds(ge=-3.0, le=3.0))
+    up: Vec3
+
+    def check(self) -> Problems:
+        view = tuple(a - b for a, b in zip(self.look_at_m, self.position_m, strict=True))
+        if _norm(view) < 1e-3:
+            yield "look_at_m", "must differ from position_m"
+            return
+        if _norm(self.up) < 1e-9:
+            yield "up", "must be a non-zero vector"
+            return
+        cos = abs(sum(a * b for a, b in zip(view, self.up, strict=True))) / (
+            _norm(view) * _norm(self.up)
+        )
+        if cos > 0.999:
+            yield "up", "must not be parallel to the viewing direction"
+
+
+@dataclass(frozen=True)
+class CameraSettings:
+    mount: Literal["front", "wrist", "top", "fixed"]
+    width: int = field(metadata=bounds(ge=16, le=4096))
+    height: int = field(metadata=bounds(ge=16, le=4096))
+    vertical_fov_deg: float = field(metadata=bounds(gt=1.0, lt=179.0))
+    near_m: float = field(metadata=bounds(gt=0.0))
+    far_m: float = field(metadata=bounds(gt=0.0))
+    frame_rate_hz: float = field(metadata=bounds(gt=0.0, le=240.0))
+    depth_scale_m: float = field(metadata=bounds(gt=0.0, le=0.01))
+    mounts: dict[str, CameraMount]
+
+    def check(self) -> Problems:
+        if self.far_m <= self.near_m:
+            yield "far_m", "must exceed near_m"
+        for name in CAMERA_MOUNTS:
+            if name not in self.mounts:
+                yield f"mounts.{name}", "missing (every placement must be defined)"
+        extra = sorted(set(self.mounts) - set(CAMERA_MOUNTS))
+        if extra:
+            yield f"mounts.{extra[0]}", f"unknown placement (known: {', '.join(CAMERA_MOUNTS)})"
+
+
+@dataclass(frozen=True)
+class PerceptionParams:
+    bilateral_kernel_px: int = field(metadata=bounds(ge=1, le=15))
+    bilateral_sigma_depth_m: float = field(metadata=bounds(gt=0.0, le=1.0))
+    bilateral_sigma_space_px: float = field(metadata=bounds(gt=0.0, le=20.0))
+    voxel_size_m: float = field(metadata=bounds(gt=0.0, le=0.05))
+    outlier_neighbours: int = field(metadata=bounds(ge=2, le=200))
+    outlier_std_ratio: float = field(metadata=bounds(gt=0.0, le=10.0))
+    plane_distance_m: float = field(metadata=bounds(gt=0.0, le=0.05))
+    plane_iterations: int = field(metadata=bounds(ge=10, le=10000))
+    region_radius_m: float = field(metadata=bounds(gt=0.0, le=0.1))
+    normal_radius_m: float = field(metadata=bounds(gt=0.0, le=0.1))
+    normal_max_neighbours: int = field(metadata=bounds(ge=3, le=200))
+    bvh_leaf_size: int = field(metadata=bounds(ge=1, le=1024))
+    min_object_points: int = field(metadata=bounds(ge=3))
+    min_object_extent_m: float = field(metadata=bounds(gt=0.0))
+    max_object_extent_m: float = field(metadata=bounds(gt=0.0, le=1.0))
+
+    def check(self) -> Problems:
+        if self.bilateral_kernel_px % 2 == 0:
+            yield "bilateral_kernel_px", f"must be odd, got {self.bilateral_kernel_px}"
+        if self.max_object_extent_m <= self.min_object_extent_m:
+            yield "max_object_extent_m", "must exceed min_object_extent_m"
+
+
+@dataclass(frozen=True)
+class ScoringWeights:
+    """Eq. 17, s = -alpha d_min + beta phi - gamma kappa (d_min in metres), and eq. 16's w_theta."""
+
+    alpha: float = field(metadata=bounds(ge=0.0))
+    beta: float = field(metadata=bounds(ge=0.0))
+    gamma: float = field(metadata=bounds(ge=0.0))
+    w_theta: float = field(metadata=bounds(ge=0.0))
+
+
+@dataclass(frozen=True)
+class RRTStarSettings:
+    goal_bias: float = field(metadata=bounds(ge=0.0, le=1.0))
+    step_m: float = field(metadata=bounds(gt=0.0, le=0.1))
+    rewire_k: int = field(metadata=bounds(ge=1, le=100))
+    max_nodes: int = field(metadata=bounds(ge=2, le=100000))
+    seed: int = field(metadata=bounds(ge=0))
+
+
+@dataclass(frozen=True)
+class IKSettings:
+    """Damped least squares, dq = J^T (J J^T + damping^2 I)^-1 e, clamped to the joint limits."""
+
+    damping: float = field(metadata=bounds(gt=0.0, le=1.0))
+    tolerance_m: float = field(metadata=bounds(gt=0.0, le=0.01))
+    max_iterations: int = field(metadata=bounds(ge=1, le=10000))
+    max_step_rad: float = field(metadata=bounds(gt=0.0, le=3.2))
+
+
+@dataclass(frozen=True)
+class PlanningParams:
+    finger_separation_m: float = field(metadata=bounds(ge=0.0, le=0.1))
+    clearance_margin_m: float = field(metadata=bounds(ge=0.0, le=0.1))
+    candidates_per_finger: int = field(metadata=bounds(ge=1, le=1000))
+    pool_workers: int = field(metadata=bounds(ge=1, le=64))
+    scoring: ScoringWeights
+    rrt: RRTStarSettings
+    ik: IKSettings
+
+
+@dataclass(frozen=True)
+class Budgets:
+    """Time budgets the stages are held to (hard limits; the benchmark targets are tighter)."""
+
+    perception_ms: float = field(metadata=bounds(gt=0.0, le=10000.0))
+    finger_plan_ms: float = field(metadata=bounds(gt=0.0, le=10000.0))
+    hand_plan_ms: float = field(metadata=bounds(gt=0.0, le=10000.0))
+    wrist_plan_ms: float = field(metadata=bounds(gt=0.0, le=10000.0))
+    ik_ms: float = field(metadata=bounds(gt=0.0, le=1000.0))
+
+    def check(self) -> Problems:
+        if self.finger_plan_ms > self.hand_plan_ms:
+            yield "finger_plan_ms", "must not exceed hand_plan_ms (fingers plan within the hand's"
+            " budget)"
+
+
+@dataclass(frozen=True)
+class ControlSettings:
+    rate_hz: float = field(metadata=bounds(gt=0.0, le=1000.0))
+    spin_us: float = field(metadata=bounds(ge=0.0, le=5000.0))
+    sched_fifo: bool
+    fifo_priority: int = field(metadata=bounds(ge=1, le=99))
+    hand_command_rate_hz: float = field(metadata=bounds(gt=0.0, le=1000.0))
+    tracking_error_max_rad: float = field(metadata=bounds(gt=0.0, le=3.2))
+    stale_state_ms: float = field(metadata=bounds(gt=0.0, le=10000.0))
+    approach_distance_min_m: float = field(metadata=bounds(ge=0.0, le=0.1))
+
+    def check(self) -> Problems:
+        if self.hand_command_rate_hz > self.rate_hz:
+            yield "hand_command_rate_hz", "must not exceed rate_hz"
+
+
+@dataclass(frozen=True)
+class GripSettings:
+    """Grip control: contact is c_i(t) >= contact_threshold_n (the paper's c_thresh)."""
+
+    contact_threshold_n: float = field(metadata=bounds(gt=0.0, le=50.0))
+    default_level: str
+    levels_n: dict[str, float] = field(metadata=bounds(gt=0.0, le=50.0))
+    slip_step_n: float = field(metadata=bounds(ge=0.0, le=20.0))
+    fault_force_scale: float = field(metadata=bounds(gt=0.0, le=1.0))
+
+    def check(self) -> Problems:
+        if not self.levels_n:
+            yield "levels_n", "must name at least one level"
+        elif self.default_level not in self.levels_n:
+            known = ", ".join(sorted(self.levels_n))
+            yield "default_level", f"must be one of the levels_n ({known})"
+
+
+def _endpoint_host(endpoint: str) -> str | None:
+    """The host of a zenoh locator like tcp/127.0.0.1:7447 (None when it has no host part)."""
+    _, _, rest = endpoint.partition("/")
+    host, _, _ = rest.rpartition(":")
+    return host.strip("[]") or None
+
+
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+@dataclass(frozen=True)
+class ZenohSettings:
+    mode: Literal["peer", "client"]
+    listen: str
+    connect: tuple[str, ...]
+    key_prefix: str
+    lease_ms: int = field(metadata=bounds(ge=100, le=60000))
+    allow_remote: bool
+
+    def check(self) -> Problems:
+        for key, endpoint in [("listen", self.listen)] + [
+            (f"connect[{i}]", e) for i, e in enumerate(self.connect)
+        ]:
+            if not endpoint.startswith(("tcp/", "udp/", "tls/", "quic/", "unixsock-stream/")):
+                yield key, f"must be a zenoh locator like tcp/127.0.0.1:7447, got {endpoint!r}"
+                continue
+            host = _endpoint_host(endpoint)
+            if endpoint.startswith("unixsock-stream/") or host is None:
+                continue
+            if not self.allow_remote and not _is_loopback(host):
+                yield (
+                    key,
+                    (
+                        f"{endpoint} is not on the loopback; remote access needs"
+                        " zenoh.allow_remote = true (and TLS with access control)"
+                    ),
+                )
+        if "*" in self.key_prefix or self.key_prefix.strip("/") != self.key_prefix:
+            yield "key_prefix", "must be a plain key expression without wildcards or edge slashes"
+
+    def session_config(self) -> dict[str, Any]:
+        """The daemon's zenoh session config (a JSON5-compatible dict): it listens on its
+        endpoint, connects where told, and never scouts (no multicast, no gossip)."""
+        return {
+            "mode": self.mode,
+            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+            "listen": {"endpoints": [self.listen]},
+            "connect": {"endpoints": list(self.connect)},
+            "transport": {"link": {"tx": {"lease": self.lease_ms}}},
+        }
+
+    def client_config(self, endpoint: str | None = None, timeout_ms: int = 1000) -> dict[str, Any]:
+        """A client's session config: connects to the daemon's endpoint only, fails after
+        `timeout_ms` when nothing answers there, listens nowhere, never scouts."""
+        return {
+            "mode": "client",
+            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+            "listen": {"endpoints": []},
+            "connect": {"endpoints": [endpoint or self.listen], "timeout_ms": timeout_ms},
+            "transport": {"link": {"tx": {"lease": self.lease_ms}}},
+        }
+
+
+@dataclass(frozen=True)
+class CanSettings:
+    interface: Literal["socketcan", "virtual", "pcan"]
+    channel: str
+    bitrate: int = field(metadata=bounds(ge=10_000, le=1_000_000))
+    frame_gap_us: float = field(metadata=bounds(ge=0.0, le=100_000.0))
+    position_pause_ms: float = field(metadata=bounds(ge=0.0, le=1000.0))
+    sensor_poll_ms: float = field(metadata=bounds(gt=0.0, le=60_000.0))
+    reply_timeout_ms: float = field(metadata=bounds(gt=0.0, le=10_000.0))
+    dead_after_errors: int = field(metadata=bounds(ge=1, le=1000))
+
+
+@dataclass(frozen=True)
+class PerceptionSettings:
+    """What `perception/` receives."""
+
+    params: PerceptionParams
+    workspace: WorkspaceSettings
+    budget_ms: float
+
+
+@dataclass(frozen=True)
+class PlanningSettings:
+    """What `planning/` receives."""
+
+    params: PlanningParams
+    workspace: WorkspaceSettings
+    hand: HandSettings
+    actuators: ActuatorLimits
+    budgets: Budgets
+
+
+@dataclass(frozen=True)
+class GraspdSettings:
+    hand: HandSettings
+    actuators: ActuatorLimits
+    workspace: WorkspaceSettings
+    camera: CameraSettings
+    perception: PerceptionParams
+    planning: PlanningParams
+    budgets: Budgets
+    control: ControlSettings
+    grip: GripSettings
+    zenoh: ZenohSettings
+    can: CanSettings
+    source: str = ""
+
+    def check(self) -> Problems:
+        top = self.actuators.max_fingertip_force_n
+        for name, force in self.grip.levels_n.items():
+            if force > top:
+                yield (
+                    f"grip.levels_n.{name}",
+                    (f"{force} N exceeds actuators.max_fingertip_force_n ({top} N)"),
+                )
+
+    def for_perception(self) -> PerceptionSettings:
+        return PerceptionSettings(self.perception, self.workspace, self.budgets.perception_ms)
+
+    def for_planning(self) -> PlanningSettings:
+        return PlanningSettings(
+            self.planning, self.workspace, self.hand, self.actuators, self.budgets
+        )
+
+
+def load_settings(
+    path: Path | str | None = None,
+    overrides: Iterable[str] = (),
+    env: Mapping[str, str] | None = None,
+) -> GraspdSettings:
+    """Shipped `graspd.toml`, merged with `path`, GRASPD_* environment variables and
+    `overrides` ("section.key=value", TOML values), validated. Raises ConfigError."""
+    raw = load_raw(path, overrides, env)
+    settings: GraspdSettings = build(GraspdSettings, raw.tree, "", raw.dirs)
+    return replace(settings, source=raw.source)

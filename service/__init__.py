@@ -1,0 +1,1 @@
+"""The applications on top: the daemon, the CLI (`graspd`, `graspctl`), evaluation, benchmarks."""

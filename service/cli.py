@@ -1,0 +1,233 @@
+"""`graspd`: one entry point, one subcommand per job. `graspd <command> --help` tells more."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from service.cli_common import EXIT_CONFIG, add_config_args, dispatch, settings_of
+
+
+def _jsonable(obj: Any) -> Any:
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: _jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def cmd_config(args: argparse.Namespace) -> int:
+    settings = settings_of(args)
+    if args.action == "check":
+        print(f"ok: {settings.source}")
+        if not settings.actuators.measured:
+            print("note: actuator limits are assumptions (actuators.measured = false)")
+        return 0
+    data = _jsonable(settings)
+    if args.json:
+        print(json.dumps(data, indent=2))
+    else:
+        _print_tree(data)
+    return 0
+
+
+def _print_tree(data: dict[str, Any], prefix: str = "") -> None:
+    for k, v in data.items():
+        if isinstance(v, dict):
+            _print_tree(v, f"{prefix}{k}.")
+        else:
+            print(f"{prefix}{k} = {json.dumps(v)}")
+
+
+def cmd_urdf(args: argparse.Namespace) -> int:
+    from config.paths import urdf_path
+    from config.urdf_build import build_urdf, write_urdfs
+
+    settings = settings_of(args)
+    a, h = settings.actuators, settings.hand
+    if args.action == "write":
+        for path in write_urdfs(
+            a.max_velocity_rad_s, a.max_effort_nm, h.fingertip_radius_m, args.out
+        ):
+            print(path)
+        return 0
+    stale = [
+        side
+        for side in ("left", "right")
+        if urdf_path(side).read_text()
+        != build_urdf(side, a.max_velocity_rad_s, a.max_effort_nm, h.fingertip_radius_m)
+    ]
+    if stale:
+        print(f"stale URDF ({', '.join(stale)}): run `graspd urdf write`", file=sys.stderr)
+        return 1
+    print("URDFs match the fact sheet and the config")
+    return 0
+
+
+def cmd_model(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from config.o7 import ACTUATED_JOINTS, FINGERS
+    from drivers.o7_units import CAN_ORDER, PositionMap
+    from planning.hand_model import HandModel
+
+    settings = settings_of(args)
+    model = HandModel.from_urdf(settings.hand.urdf, settings.hand.side)
+    q = model.neutral()
+    for item in args.q:
+        name, sep, value = item.partition("=")
+        if not sep or name not in ACTUATED_JOINTS:
+            print(
+                f"--q {item}: expected NAME=RADIANS with NAME one of {', '.join(ACTUATED_JOINTS)}",
+                file=sys.stderr,
+            )
+            return EXIT_CONFIG
+        try:
+            q[ACTUATED_JOINTS.index(name)] = float(value)
+        except ValueError:
+            print(f"--q {item}: {value!r} is not a number", file=sys.stderr)
+            return EXIT_CONFIG
+    if not np.all(np.isfinite(q)) or not model.within_limits(q):
+        bad = [
+            n
+            for n, v, lo, hi in zip(
+                ACTUATED_JOINTS, q, model.lower_act, model.upper_act, strict=True
+            )
+            if not lo <= v <= hi
+        ]
+        print(f"joint angles outside their limits: {', '.join(bad)}", file=sys.stderr)
+        return EXIT_CONFIG
+    tips = model.fingertip_positions(q)
+    raw = PositionMap.from_urdf(settings.hand.urdf).to_raw(q)
+    out = {
+        "side": model.side,
+        "urdf": str(model.urdf_path),
+        "q_act_rad": model.q_to_names(q),
+        "fingertips_m": {f: tips[i].round(6).tolist() for i, f in enumerate(FINGERS)},
+        "raw_can": dict(zip(CAN_ORDER, raw, strict=True)),
+    }
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        print(f"{model.side} hand, {model.urdf_path.name}")
+        for f in FINGERS:
+            x, y, z = out["fingertips_m"][f]
+            print(f"  {f + '_tip':<11} x {x:+.4f}  y {y:+.4f}  z {z:+.4f} m")
+        print("  raw (CAN order): " + " ".join(f"{n}={v}" for n, v in out["raw_can"].items()))
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from service.bench import model_bench
+    from service.bench.stats import table
+
+    settings = settings_of(args)
+    rows = model_bench.run(settings, args.n, args.seed)
+    if args.json:
+        print(
+            json.dumps(
+                {"bench": "model", "n": args.n, "rows": [r.as_dict() for r in rows]}, indent=2
+            )
+        )
+    else:
+        print(table(rows))
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from service import demo
+
+    return demo.run(settings_of(args), args.out, args.steps)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="graspd",
+        description="graspd: real-time per-finger grasp controller for the LinkerHand O7. "
+        "Settings come from the shipped graspd.toml, a site file (--config), GRASPD_* "
+        "environment variables and --set overrides, in that order.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser(
+        "config",
+        help="show or check the merged, validated settings",
+        description="Show the settings graspd would run with, or check a file. "
+        "Errors name the key's dotted path and the reason; exit code 2.",
+    )
+    p.add_argument("action", choices=["show", "check"])
+    p.add_argument("--json", action="store_true", help="print JSON")
+    add_config_args(p)
+    p.set_defaults(func=cmd_config)
+
+    p = sub.add_parser(
+        "urdf",
+        help="write or check the project's O7 URDFs",
+        description="The O7 URDFs are generated from the fact sheet and the "
+        "[actuators] and [hand] settings. `write` regenerates them; `check` "
+        "exits 1 when they are stale.",
+    )
+    p.add_argument("action", choices=["write", "check"])
+    p.add_argument("--out", type=Path, help="write into this folder instead of the package")
+    add_config_args(p)
+    p.set_defaults(func=cmd_urdf)
+
+    p = sub.add_parser(
+        "model",
+        help="fingertip positions and raw CAN values at a configuration",
+        description="Forward kinematics of the configured hand at the given "
+        "actuated joint angles (others at their open limit).",
+    )
+    p.add_argument(
+        "--q",
+        metavar="NAME=RAD",
+        action="append",
+        default=[],
+        help="an actuated joint angle, e.g. --q index_mcp_pitch=0.8; repeatable",
+    )
+    p.add_argument("--json", action="store_true", help="print JSON")
+    add_config_args(p)
+    p.set_defaults(func=cmd_model)
+
+    p = sub.add_parser(
+        "bench",
+        help="benchmarks: tables of median, p95, p99 (and --json)",
+        description="Time a part of graspd. Results belong in docs/benchmarks.md "
+        "with the exact command.",
+    )
+    p.add_argument("target", choices=["model"], help="model: FK and Jacobian call times")
+    p.add_argument("--n", type=int, default=20000, help="calls per case (default 20000)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="print JSON")
+    add_config_args(p)
+    p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser(
+        "demo",
+        help="what `make demo` runs",
+        description="Close the configured hand from open to a power grasp in the "
+        "kinematic model: print fingertip positions and the raw O7 position "
+        "frames per step, and save a picture of the hand.",
+    )
+    p.add_argument("--out", type=Path, default=Path("out/demo"), help="folder for the picture")
+    p.add_argument("--steps", type=int, default=6, help="steps from open to closed")
+    add_config_args(p)
+    p.set_defaults(func=cmd_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return dispatch(build_parser(), argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

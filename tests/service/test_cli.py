@@ -1,0 +1,116 @@
+"""The `graspd` entry point, run as a user would: its console script, in a subprocess."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from config import urdf_path
+from planning.hand_model import HandModel
+
+ENV = {k: v for k, v in os.environ.items() if not k.startswith("GRASPD_")}
+
+
+def run(bin_: Path, *args: str, cwd: Path | None = None, timeout: float = 120.0):
+    return subprocess.run(
+        [str(bin_), *args],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        cwd=cwd,
+        timeout=timeout,
+        check=False,
+    )
+
+
+def test_help_lists_every_command(graspd_bin: Path) -> None:
+    out = run(graspd_bin, "--help")
+    assert out.returncode == 0
+    for command in ("config", "urdf", "model", "bench", "demo"):
+        assert command in out.stdout
+    for command in ("config", "urdf", "model", "bench", "demo"):
+        sub = run(graspd_bin, command, "--help")
+        assert sub.returncode == 0 and "usage: graspd " + command in sub.stdout
+
+
+def test_config_check_and_show(graspd_bin: Path, tmp_path: Path) -> None:
+    ok = run(graspd_bin, "config", "check")
+    assert ok.returncode == 0 and ok.stdout.startswith("ok:")
+    assert "assumptions" in ok.stdout
+    shown = json.loads(
+        run(graspd_bin, "config", "show", "--json", "--set", "hand.side=right").stdout
+    )
+    assert shown["hand"]["side"] == "right" and shown["zenoh"]["listen"].startswith("tcp/127.")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[planning.scoring]\nalpha = -2\n")
+    out = run(graspd_bin, "config", "check", "--config", str(bad))
+    assert out.returncode == 2
+    assert "planning.scoring.alpha: must be >= 0" in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_model_json_matches_the_model(graspd_bin: Path) -> None:
+    out = run(
+        graspd_bin, "model", "--q", "index_mcp_pitch=0.8", "--q", "thumb_cmc_roll=0.5", "--json"
+    )
+    assert out.returncode == 0, out.stderr
+    data = json.loads(out.stdout)
+    m = HandModel.from_urdf(urdf_path("left"))
+    q = m.neutral()
+    q[3], q[0] = 0.8, 0.5
+    tips = m.fingertip_positions(q)
+    assert np.allclose(data["fingertips_m"]["index"], tips[1], atol=1e-6)
+    assert data["raw_can"]["index_mcp_pitch"] == round(255 * (1 - 0.8 / 1.3607))
+    assert data["raw_can"]["middle_mcp_pitch"] == 255
+
+
+@pytest.mark.parametrize(
+    "arg",
+    [
+        "index_mcp_pitch=9",
+        "index_mcp_pitch=nan",
+        "elbow=0.1",
+        "index_mcp_pitch=wide",
+        "index_mcp_pitch",
+    ],
+)
+def test_model_rejects_bad_angles(graspd_bin: Path, arg: str) -> None:
+    out = run(graspd_bin, "model", "--q", arg)
+    assert out.returncode == 2 and out.stderr and "Traceback" not in out.stderr
+
+
+def test_urdf_check_and_write(graspd_bin: Path, tmp_path: Path) -> None:
+    assert run(graspd_bin, "urdf", "check").returncode == 0
+    out = run(graspd_bin, "urdf", "write", "--out", str(tmp_path))
+    assert out.returncode == 0
+    assert (tmp_path / "linkerhand_o7_left.urdf").read_text() == urdf_path("left").read_text()
+    # A changed limit makes the shipped files stale.
+    stale = run(graspd_bin, "urdf", "check", "--set", "actuators.max_velocity_rad_s=2.0")
+    assert stale.returncode == 1 and "stale" in stale.stderr
+
+
+def test_bench_model_prints_table_and_json(graspd_bin: Path) -> None:
+    out = run(graspd_bin, "bench", "model", "--n", "200", "--json")
+    assert out.returncode == 0, out.stderr
+    data = json.loads(out.stdout)
+    assert data["bench"] == "model" and len(data["rows"]) == 5
+    for row in data["rows"]:
+        assert row["n"] == 200 and 0 < row["median_us"] <= row["p95_us"] <= row["p99_us"]
+    table = run(graspd_bin, "bench", "model", "--n", "100")
+    assert "median us" in table.stdout and "p99 us" in table.stdout
+
+
+def test_demo_prints_the_closing_and_saves_a_picture(graspd_bin: Path, tmp_path: Path) -> None:
+    out = run(graspd_bin, "demo", "--out", str(tmp_path), "--steps", "4")
+    assert out.returncode == 0, out.stderr
+    rows = [line for line in out.stdout.splitlines() if line.strip()[:1].isdigit()]
+    assert len(rows) == 4
+    assert rows[0].rstrip().endswith("[255, 255, 255, 255, 255, 255, 255]")
+    with Image.open(tmp_path / "hand_closing.png") as img:
+        assert img.width > 400 and img.height > 300
