@@ -5,8 +5,10 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.graspd-installed
-# Debian packages the Python wheels load at import time: open3d links libusb (RealSense support).
-DEB_PACKAGES := libusb-1.0-0
+# Debian packages the Python wheels load: open3d links libusb (RealSense support); pybullet's
+# EGL renderer plugin opens libEGL and libGL and renders with Mesa's software driver (without
+# them the simulator falls back to its slower tiny renderer).
+DEB_PACKAGES := libusb-1.0-0 libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri
 # pytest arguments; `make test-all` also runs the trials marked slow.
 PYTEST_ARGS ?= -m "not slow"
 

@@ -319,6 +319,42 @@ class CanSettings:
 
 
 @dataclass(frozen=True)
+class DepthNoiseSettings:
+    """An RGB-D-like depth noise model for the simulated cameras (off by default)."""
+
+    enabled: bool
+    seed: int = field(metadata=bounds(ge=0))
+    sigma_base_m: float = field(metadata=bounds(ge=0.0, le=0.1))
+    sigma_quadratic_per_m: float = field(metadata=bounds(ge=0.0, le=0.1))
+    grazing_angle_deg: float = field(metadata=bounds(gt=0.0, le=90.0))
+    grazing_dropout: float = field(metadata=bounds(ge=0.0, le=1.0))
+    edge_jump_m: float = field(metadata=bounds(gt=0.0, le=1.0))
+    edge_dropout: float = field(metadata=bounds(ge=0.0, le=1.0))
+    disparity_step_px: float = field(metadata=bounds(ge=0.0, le=1.0))
+    baseline_m: float = field(metadata=bounds(gt=0.0, le=1.0))
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """The pybullet world standing in for the hand, the wrist and the cameras."""
+
+    time_step_s: float = field(metadata=bounds(gt=0.0, le=0.01))
+    solver_iterations: int = field(metadata=bounds(ge=1, le=1000))
+    gravity_m_s2: float = field(metadata=bounds(ge=0.0, le=20.0))
+    renderer: Literal["auto", "egl", "tiny"]
+    hand_base_nominal_m: Vec3 = field(metadata=bounds(ge=-2.0, le=2.0))
+    table_size_m: Vec3 = field(metadata=bounds(gt=0.0, le=5.0))
+    finger_friction: float = field(metadata=bounds(ge=0.0, le=10.0))
+    object_friction: float = field(metadata=bounds(ge=0.0, le=10.0))
+    table_friction: float = field(metadata=bounds(ge=0.0, le=10.0))
+    friction_anchor: bool
+    wrist_max_speed_m_s: float = field(metadata=bounds(gt=0.0, le=5.0))
+    wrist_max_angular_speed_rad_s: float = field(metadata=bounds(gt=0.0, le=20.0))
+    wrist_max_force_n: float = field(metadata=bounds(gt=0.0, le=10000.0))
+    noise: DepthNoiseSettings
+
+
+@dataclass(frozen=True)
 class PerceptionSettings:
     """What `perception/` receives."""
 
@@ -351,6 +387,7 @@ class GraspdSettings:
     grip: GripSettings
     zenoh: ZenohSettings
     can: CanSettings
+    sim: SimSettings
     source: str = ""
 
     def check(self) -> Problems:

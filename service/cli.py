@@ -127,20 +127,36 @@ def cmd_model(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from service.bench import model_bench
     from service.bench.stats import table
 
     settings = settings_of(args)
-    rows = model_bench.run(settings, args.n, args.seed)
+    if args.target == "model":
+        from service.bench import model_bench
+
+        rows, notes, unit = model_bench.run(settings, args.n, args.seed), [], "us"
+    else:
+        from service.bench import sim_bench
+
+        rows, notes = sim_bench.run(settings, args.frames, args.n)
+        unit = "ms"
     if args.json:
         print(
             json.dumps(
-                {"bench": "model", "n": args.n, "rows": [r.as_dict() for r in rows]}, indent=2
+                {"bench": args.target, "rows": [r.as_dict() for r in rows], "notes": notes},
+                indent=2,
             )
         )
     else:
-        print(table(rows))
+        print(table(rows, unit))
+        for note in notes:
+            print(note)
     return 0
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    from service import sim_cli
+
+    return sim_cli.run(args, settings_of(args))
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -204,12 +220,27 @@ def build_parser() -> argparse.ArgumentParser:
         description="Time a part of graspd. Results belong in docs/benchmarks.md "
         "with the exact command.",
     )
-    p.add_argument("target", choices=["model"], help="model: FK and Jacobian call times")
-    p.add_argument("--n", type=int, default=20000, help="calls per case (default 20000)")
+    p.add_argument(
+        "target",
+        choices=["model", "sim"],
+        help="model: FK and Jacobian call times; sim: render time per frame (EGL "
+        "and tiny, each camera) and lock-step physics step time",
+    )
+    p.add_argument(
+        "--n",
+        type=int,
+        default=20000,
+        help="calls per case (model) or physics steps per case (sim); default 20000",
+    )
+    p.add_argument("--frames", type=int, default=30, help="sim: frames per camera (default 30)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print JSON")
     add_config_args(p)
     p.set_defaults(func=cmd_bench)
+
+    from service import sim_cli
+
+    sim_cli.add_parser(sub, add_config_args, cmd_sim)
 
     p = sub.add_parser(
         "demo",

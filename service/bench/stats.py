@@ -44,13 +44,17 @@ def time_calls(fn: Callable[[], object], n: int, warmup: int = 50) -> list[float
     return out
 
 
-def table(rows: Sequence[Summary]) -> str:
-    """A plain-text table, microseconds."""
-    head = f"{'call':<34} {'n':>7} {'median us':>10} {'p95 us':>9} {'p99 us':>9} {'mean us':>9}"
+def table(rows: Sequence[Summary], unit: str = "us") -> str:
+    """A plain-text table in microseconds ("us") or milliseconds ("ms")."""
+    scale = {"us": 1.0, "ms": 1e-3}[unit]
+    head = (
+        f"{'case':<40} {'n':>7} {'median ' + unit:>10} {'p95 ' + unit:>9}"
+        f" {'p99 ' + unit:>9} {'mean ' + unit:>9}"
+    )
     lines = [head, "-" * len(head)]
     for r in rows:
         lines.append(
-            f"{r.name:<34} {r.n:>7} {r.median_us:>10.2f} {r.p95_us:>9.2f} {r.p99_us:>9.2f}"
-            f" {r.mean_us:>9.2f}"
+            f"{r.name:<40} {r.n:>7} {r.median_us * scale:>10.2f} {r.p95_us * scale:>9.2f}"
+            f" {r.p99_us * scale:>9.2f} {r.mean_us * scale:>9.2f}"
         )
     return "\n".join(lines)

@@ -1,0 +1,104 @@
+"""`graspd sim snapshot|view`: one frame of a simulated scene, as files or as a picture."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from config import GraspdSettings
+from service.cli_common import EXIT_CONFIG
+
+CAMERAS = ("front", "wrist", "top", "fixed")
+
+
+def add_parser(sub: argparse._SubParsersAction, add_config_args: Callable, func: Callable) -> None:
+    p = sub.add_parser(
+        "sim",
+        help="the simulated world: snapshots and pictures",
+        description="Build a scene in the pybullet world (lock-step), render one "
+        "camera, and write a frame directory (snapshot) or a picture (view).",
+    )
+    p.add_argument(
+        "action",
+        choices=["snapshot", "view"],
+        help="snapshot: write a frame directory and print its path; "
+        "view: save a PNG picture of the scene and the camera's view",
+    )
+    p.add_argument(
+        "--object",
+        action="append",
+        dest="objects",
+        metavar="SPEC",
+        help="a catalogue name (cylinder, block, sphere, cube), a URDF (also inside "
+        "pybullet_data, e.g. duck_vhacd.urdf) or a mesh; repeat for clutter (the "
+        "first is the target). Default: cylinder",
+    )
+    p.add_argument("--camera", choices=CAMERAS, help="placement (default: camera.mount)")
+    p.add_argument(
+        "--out", type=Path, required=True, help="snapshot: the frame directory; view: the PNG file"
+    )
+    p.add_argument("--seed", type=int, default=0, help="seeds noise and clutter placement")
+    p.add_argument(
+        "--noise",
+        choices=["none", "realsense"],
+        default=None,
+        help="depth noise model (default: sim.noise.enabled)",
+    )
+    p.add_argument(
+        "--offset",
+        type=float,
+        nargs=3,
+        metavar=("X", "Y", "Z"),
+        default=(0.0, 0.0, 0.0),
+        help="the target's displacement from the nominal grasp centre, world axes, "
+        "metres (z moves the hand instead: objects stand on the table)",
+    )
+    p.add_argument("--yaw", type=float, default=0.0, help="the target's yaw, radians")
+    p.add_argument("--mass", type=float, help="the target's mass, kg")
+    p.add_argument("--renderer", choices=["auto", "egl", "tiny"], help="default: sim.renderer")
+    add_config_args(p)
+    p.set_defaults(func=func)
+
+
+def run(args: argparse.Namespace, settings: GraspdSettings) -> int:
+    from sim import snapshot as snap
+    from sim.scene import SceneRequest, build_scene
+    from sim.view import save_view
+
+    camera = args.camera or settings.camera.mount
+    noise = settings.sim.noise.enabled if args.noise is None else args.noise == "realsense"
+    request = SceneRequest(
+        objects=tuple(args.objects or ("cylinder",)),
+        offset_m=tuple(args.offset),
+        yaw_rad=args.yaw,
+        mass_kg=args.mass,
+        seed=args.seed,
+    )
+    try:
+        world, _ = build_scene(settings, request, args.renderer)
+    except ValueError as exc:
+        print(f"graspd sim: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    with world:
+        if args.action == "view":
+            print(save_view(world, camera, args.out))
+            return 0
+        shot = snap.take(world, camera, noise=noise, seed=args.seed)
+        path = snap.write(shot, args.out, settings)
+    target = shot.truth["objects"][0]
+    print(path)
+    print(
+        json.dumps(
+            {
+                "camera": camera,
+                "renderer": shot.truth["renderer"],
+                "target": target["name"],
+                "visible_pixels": target["visible_pixels"],
+            }
+        ),
+        file=sys.stderr,
+    )
+    return 0

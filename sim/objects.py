@@ -1,0 +1,87 @@
+"""The object catalogue: the paper's cylinder and block, a sphere, a cube, and any URDF or
+mesh by path (pybullet_data's objects and random_urdfs included).
+
+Sizes are chosen graspable by the O7: its power grasp closes around 50-70 mm, its pinch to a
+few millimetres. Each object has a mass, a friction and a known pose (ground truth)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import pybullet_data
+
+Kind = Literal["cylinder", "box", "sphere", "urdf", "mesh"]
+
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    """What to put on the table. Primitive dimensions in metres; `path` for urdf/mesh."""
+
+    name: str
+    kind: Kind
+    mass_kg: float | None  # None: a URDF's own mass
+    radius_m: float = 0.0
+    height_m: float = 0.0
+    size_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    path: Path | None = None
+    mesh_scale: float = 1.0
+    rgba: tuple[float, float, float, float] = (0.85, 0.35, 0.2, 1.0)
+
+    def shape_truth(self) -> dict[str, object]:
+        """The `shape` entry of truth.json."""
+        if self.kind == "cylinder":
+            return {"kind": "cylinder", "radius": self.radius_m, "height": self.height_m}
+        if self.kind == "box":
+            return {"kind": "box", "size": list(self.size_m)}
+        if self.kind == "sphere":
+            return {"kind": "sphere", "radius": self.radius_m}
+        return {"kind": self.kind, "path": str(self.path)}
+
+
+CATALOGUE: dict[str, ObjectSpec] = {
+    # The paper's objects: a cylinder (smooth, symmetric) and a rectangular block (edges, faces).
+    "cylinder": ObjectSpec(
+        "cylinder", "cylinder", 0.20, radius_m=0.028, height_m=0.12, rgba=(0.85, 0.35, 0.2, 1.0)
+    ),
+    "block": ObjectSpec(
+        "block", "box", 0.20, size_m=(0.045, 0.06, 0.11), rgba=(0.2, 0.45, 0.85, 1.0)
+    ),
+    "sphere": ObjectSpec("sphere", "sphere", 0.15, radius_m=0.035, rgba=(0.3, 0.75, 0.35, 1.0)),
+    "cube": ObjectSpec("cube", "box", 0.10, size_m=(0.05, 0.05, 0.05), rgba=(0.9, 0.75, 0.2, 1.0)),
+}
+
+MESH_SUFFIXES = (".obj", ".stl")
+MESH_DEFAULT_MASS_KG = 0.1
+
+
+def resolve(spec: str, mass_kg: float | None = None) -> ObjectSpec:
+    """A catalogue name, a URDF path (absolute, relative, or inside pybullet_data, e.g.
+    `duck_vhacd.urdf` or `random_urdfs/003/003.urdf`) or a mesh file (.obj/.stl)."""
+    from dataclasses import replace
+
+    if spec in CATALOGUE:
+        out = CATALOGUE[spec]
+        return out if mass_kg is None else replace(out, mass_kg=mass_kg)
+    path = Path(spec).expanduser()
+    if not path.is_file():
+        candidate = Path(pybullet_data.getDataPath()) / spec
+        if not candidate.is_file():
+            known = ", ".join(CATALOGUE)
+            raise ValueError(
+                f"unknown object {spec!r}: not a catalogue name ({known}), nor a URDF or mesh "
+                "file (also looked inside pybullet_data)"
+            )
+        path = candidate
+    suffix = path.suffix.lower()
+    if suffix == ".urdf":
+        kind: Kind = "urdf"
+    elif suffix in MESH_SUFFIXES:
+        kind = "mesh"
+    else:
+        raise ValueError(f"{path}: objects load from .urdf, .obj or .stl files")
+    name = path.stem
+    if kind == "mesh" and mass_kg is None:
+        mass_kg = MESH_DEFAULT_MASS_KG
+    return ObjectSpec(name, kind, mass_kg, path=path.resolve())
