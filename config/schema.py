@@ -294,6 +294,17 @@ class ZenohSettings:
             "transport": {"link": {"tx": {"lease": self.lease_ms}}},
         }
 
+    def device_config(self, endpoint: str | None = None) -> dict[str, Any]:
+        """A device's session (the real-time simulator): a peer that connects to the daemon's
+        endpoint and keeps retrying until it answers, listens nowhere, never scouts."""
+        return {
+            "mode": "peer",
+            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+            "listen": {"endpoints": []},
+            "connect": {"endpoints": [endpoint or self.listen]},
+            "transport": {"link": {"tx": {"lease": self.lease_ms}}},
+        }
+
     def client_config(self, endpoint: str | None = None, timeout_ms: int = 1000) -> dict[str, Any]:
         """A client's session config: connects to the daemon's endpoint only, fails after
         `timeout_ms` when nothing answers there, listens nowhere, never scouts."""
@@ -351,6 +362,8 @@ class SimSettings:
     wrist_max_speed_m_s: float = field(metadata=bounds(gt=0.0, le=5.0))
     wrist_max_angular_speed_rad_s: float = field(metadata=bounds(gt=0.0, le=20.0))
     wrist_max_force_n: float = field(metadata=bounds(gt=0.0, le=10000.0))
+    realtime_camera_rate_hz: float = field(metadata=bounds(gt=0.0, le=240.0))
+    realtime_max_lag_s: float = field(metadata=bounds(gt=0.0, le=10.0))
     noise: DepthNoiseSettings
 
 

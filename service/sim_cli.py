@@ -17,15 +17,16 @@ CAMERAS = ("front", "wrist", "top", "fixed")
 def add_parser(sub: argparse._SubParsersAction, add_config_args: Callable, func: Callable) -> None:
     p = sub.add_parser(
         "sim",
-        help="the simulated world: snapshots and pictures",
-        description="Build a scene in the pybullet world (lock-step), render one "
-        "camera, and write a frame directory (snapshot) or a picture (view).",
+        help="the simulated world: snapshots, pictures, the real-time simulator",
+        description="Build a scene in the pybullet world. snapshot and view render one "
+        "camera in lock-step; run serves the world in real time over zenoh.",
     )
     p.add_argument(
         "action",
-        choices=["snapshot", "view"],
+        choices=["snapshot", "view", "run"],
         help="snapshot: write a frame directory and print its path; "
-        "view: save a PNG picture of the scene and the camera's view",
+        "view: save a PNG picture of the scene and the camera's view; "
+        "run: the real-time simulator, serving hand, wrist and camera over zenoh",
     )
     p.add_argument(
         "--object",
@@ -37,8 +38,17 @@ def add_parser(sub: argparse._SubParsersAction, add_config_args: Callable, func:
         "first is the target). Default: cylinder",
     )
     p.add_argument("--camera", choices=CAMERAS, help="placement (default: camera.mount)")
+    p.add_argument("--out", type=Path, help="snapshot: the frame directory; view: the PNG file")
     p.add_argument(
-        "--out", type=Path, required=True, help="snapshot: the frame directory; view: the PNG file"
+        "--connect",
+        metavar="LOCATOR",
+        help="run: the daemon's zenoh endpoint to connect to (default: zenoh.listen)",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        metavar="S",
+        help="run: stop after this much simulated time (default: until SIGTERM)",
     )
     p.add_argument("--seed", type=int, default=0, help="seeds noise and clutter placement")
     p.add_argument(
@@ -68,6 +78,9 @@ def run(args: argparse.Namespace, settings: GraspdSettings) -> int:
     from sim.scene import SceneRequest, build_scene
     from sim.view import save_view
 
+    if args.action in ("snapshot", "view") and args.out is None:
+        print(f"graspd sim {args.action}: --out is required", file=sys.stderr)
+        return EXIT_CONFIG
     camera = args.camera or settings.camera.mount
     noise = settings.sim.noise.enabled if args.noise is None else args.noise == "realsense"
     request = SceneRequest(
@@ -77,6 +90,8 @@ def run(args: argparse.Namespace, settings: GraspdSettings) -> int:
         mass_kg=args.mass,
         seed=args.seed,
     )
+    if args.action == "run":
+        return _serve(args, settings, request, camera, noise)
     try:
         world, _ = build_scene(settings, request, args.renderer)
     except ValueError as exc:
@@ -101,4 +116,36 @@ def run(args: argparse.Namespace, settings: GraspdSettings) -> int:
         ),
         file=sys.stderr,
     )
+    return 0
+
+
+def _serve(
+    args: argparse.Namespace, settings: GraspdSettings, request, camera: str, noise: bool
+) -> int:
+    import signal
+    import threading
+
+    from service.sim_server import SimServer
+    from service.zenoh_io import session
+
+    try:
+        server = SimServer(settings, request, camera, noise, args.renderer)
+    except ValueError as exc:
+        print(f"graspd sim: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    endpoint = args.connect or settings.zenoh.listen
+    print(
+        f"graspd sim: serving the simulated O7 ({server.world.renderer} renderer, camera "
+        f"{camera}) to {endpoint} under {server.keys.prefix}/dev/",
+        file=sys.stderr,
+    )
+    try:
+        with session(settings.zenoh.device_config(endpoint)) as z:
+            stats = server.serve(z, stop, args.duration)
+    finally:
+        server.close()
+    print(json.dumps(stats.as_dict()))
     return 0

@@ -180,6 +180,7 @@ class SimWorld:
         pb.changeConstraint(self._wrist, cpos, cquat, maxForce=s.sim.wrist_max_force_n, **self._c)
         self._wrist_set = self.world_T_hand_nominal.copy()
         self._wrist_target = self.world_T_hand_nominal.copy()
+        self._wrist_moving = False
 
     def _finger_levers(self) -> np.ndarray:
         """Distance from each actuated joint to its finger's tip at the open pose: grip force
@@ -346,6 +347,8 @@ class SimWorld:
 
     def _advance_wrist(self) -> None:
         """Move the carrier's set point toward the target by at most the speed bounds."""
+        if not self._wrist_moving:
+            return
         sim = self.settings.sim
         cur, tgt = self._wrist_set, self._wrist_target
         dp = tgt[:3, 3] - cur[:3, 3]
@@ -353,6 +356,7 @@ class SimWorld:
         rel = Rotation.from_matrix(tgt[:3, :3] @ cur[:3, :3].T)
         angle = float(np.linalg.norm(rel.as_rotvec()))
         if dist < 1e-9 and angle < 1e-9:
+            self._wrist_moving = False
             return
         frac = 1.0
         if dist > 0:
@@ -452,6 +456,7 @@ class SimWorld:
         if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
             raise ValueError("world_T_hand's rotation is not a proper rotation")
         self._wrist_target = T.copy()
+        self._wrist_moving = True
 
     def place_hand(self, world_T_hand: np.ndarray) -> None:
         """Set the hand's pose at once (scene set-up, before any contact); the carrier then

@@ -17,16 +17,34 @@ ENV = {k: v for k, v in os.environ.items() if not k.startswith("GRASPD_")}
 
 
 def run(bin_: Path, *args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([str(bin_), *args], capture_output=True, text=True, env=ENV,
-                          timeout=300, check=False)
+    return subprocess.run(
+        [str(bin_), *args], capture_output=True, text=True, env=ENV, timeout=300, check=False
+    )
 
 
 def test_snapshot_writes_a_frame_directory_and_prints_only_its_path(
     graspd_bin: Path, tmp_path: Path
 ) -> None:
     out_dir = tmp_path / "shot"
-    out = run(graspd_bin, "sim", "snapshot", "--object", "block", "--camera", "top", "--out",
-              str(out_dir), "--seed", "3", "--noise", "realsense", "--offset", "0.01", "0", "0")
+    out = run(
+        graspd_bin,
+        "sim",
+        "snapshot",
+        "--object",
+        "block",
+        "--camera",
+        "top",
+        "--out",
+        str(out_dir),
+        "--seed",
+        "3",
+        "--noise",
+        "realsense",
+        "--offset",
+        "0.01",
+        "0",
+        "0",
+    )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == str(out_dir)  # pybullet's chatter goes to stderr
     record = read_frame_dir(out_dir)
@@ -47,8 +65,19 @@ def test_snapshot_offset_moves_the_target_relative_to_the_hand(
 ) -> None:
     centres = {}
     for name, offset in (("a", ("0", "0", "0")), ("b", ("0.02", "-0.01", "0.015"))):
-        out = run(graspd_bin, "sim", "snapshot", "--renderer", "tiny", "--camera", "fixed",
-                  "--out", str(tmp_path / name), "--offset", *offset)
+        out = run(
+            graspd_bin,
+            "sim",
+            "snapshot",
+            "--renderer",
+            "tiny",
+            "--camera",
+            "fixed",
+            "--out",
+            str(tmp_path / name),
+            "--offset",
+            *offset,
+        )
         assert out.returncode == 0, out.stderr
         truth = read_frame_dir(tmp_path / name).truth
         world_T_hand = np.asarray(truth["world_T_hand"])
@@ -60,8 +89,19 @@ def test_snapshot_offset_moves_the_target_relative_to_the_hand(
 
 def test_view_saves_a_picture(graspd_bin: Path, tmp_path: Path) -> None:
     png = tmp_path / "scene.png"
-    out = run(graspd_bin, "sim", "view", "--object", "cylinder", "--object", "cube",
-              "--camera", "front", "--out", str(png))
+    out = run(
+        graspd_bin,
+        "sim",
+        "view",
+        "--object",
+        "cylinder",
+        "--object",
+        "cube",
+        "--camera",
+        "front",
+        "--out",
+        str(png),
+    )
     assert out.returncode == 0, out.stderr
     with Image.open(png) as img:
         assert img.width >= 800 and img.height >= 600
