@@ -1,25 +1,50 @@
-"""`make demo` until the daemon exists: the configured O7 closes from open to a power grasp in
-its kinematic model; each step prints the fingertip positions and the raw position values the
-O7 would receive, and a picture of the hand (side and front views) is saved."""
+"""`make demo`: the best end-to-end run graspd has so far.
+
+1. The kinematic model: the configured O7 closes from open to a power grasp; fingertip
+   positions and the raw O7 position frames per step; a picture of the hand.
+2. The simulated hardware driven over zenoh: the real-time simulator starts in its own process
+   with the paper's cylinder in the grasp region and connects to this process's zenoh endpoint
+   (loopback, a free port), as hardware would connect to the daemon. Over the wire this
+   process reads a camera frame (saved as a frame directory and a picture), sets grip force
+   limits, pre-shapes the thumb, closes the hand, lifts the wrist 10 cm and holds, then reports
+   contact forces and, from the simulator's ground truth, whether the cylinder stayed put in
+   the hand. The grasp is a fixed choreography: perception and per-finger planning replace it
+   as they arrive.
+"""
 
 from __future__ import annotations
 
+import json
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from config import GraspdSettings
 from config.o7 import FINGERS
+from drivers import wire
+from drivers.frame_dir import write_frame_dir
 from drivers.o7_units import CAN_ORDER, PositionMap
 from planning.hand_model import HandModel
 
-# Fraction of each actuated joint's range at the end of the demo's closing motion (a power
-# grasp: thumb rotated into opposition, fingers curled). Demo choreography, not a tunable.
+# Fraction of each actuated joint's range at the end of the kinematic closing motion.
 _CLOSED_FRACTION = np.array([0.85, 0.35, 0.9, 0.8, 0.8, 0.8, 0.8])
+# The scripted grasp of the cylinder (fractions of each joint's range): the thumb pre-shapes
+# beside the cylinder, then the fingers curl onto it and the thumb closes behind it.
+_THUMB_PRESHAPE = np.array([0.17, 0.51, 0.0, 0.0, 0.0, 0.0, 0.0])
+_GRASP = np.array([0.3, 0.9, 0.0, 1.0, 1.0, 1.0, 1.0])
+_LIFT_M = 0.10
+_HOLD_S = 3.0
+_WAIT_S = 60.0  # generous: the simulator starts in a few seconds
+_SLIP_BOUND_M = 0.02
 
 
 def _skeleton(model: HandModel, q: np.ndarray) -> dict[str, np.ndarray]:
-    """Polyline of joint origins from the palm to the tip, per finger."""
     poses = model.frame_poses(q)
     lines = {}
     for f in FINGERS:
@@ -29,7 +54,9 @@ def _skeleton(model: HandModel, q: np.ndarray) -> dict[str, np.ndarray]:
     return lines
 
 
-def _picture(model: HandModel, settings: GraspdSettings, qs: list[np.ndarray], path: Path) -> None:
+def _hand_picture(
+    model: HandModel, settings: GraspdSettings, qs: list[np.ndarray], path: Path
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -77,12 +104,11 @@ def _picture(model: HandModel, settings: GraspdSettings, qs: list[np.ndarray], p
     plt.close(fig)
 
 
-def run(settings: GraspdSettings, out_dir: Path, steps: int) -> int:
+def kinematic_part(settings: GraspdSettings, out_dir: Path, steps: int) -> None:
     model = HandModel.from_urdf(settings.hand.urdf, settings.hand.side)
     raw_map = PositionMap.from_urdf(settings.hand.urdf)
     closed = model.lower_act + _CLOSED_FRACTION * (model.upper_act - model.lower_act)
     qs = [model.neutral() + s * (closed - model.neutral()) for s in np.linspace(0, 1, steps)]
-
     print(
         f"graspd demo: {model.side} O7 from {model.urdf_path.name}, "
         f"{len(model.joint_names)} joints ({len(model.actuated_joint_names)} actuated)"
@@ -98,6 +124,161 @@ def run(settings: GraspdSettings, out_dir: Path, steps: int) -> int:
         print(f"{k:>4}  {cells}  {list(raw_map.to_raw(q))}")
     print(f"raw order: {', '.join(CAN_ORDER)} (255 = open, 0 = closed)")
     picture = out_dir / "hand_closing.png"
-    _picture(model, settings, qs, picture)
+    _hand_picture(model, settings, qs, picture)
     print(f"picture: {picture}")
-    return 0
+
+
+def _free_endpoint() -> str:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def _camera_picture(frame, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    axes[0].imshow(frame.color)
+    axes[0].set_title(f"camera '{frame.meta.get('camera')}' over zenoh: colour", fontsize=10)
+    im = axes[1].imshow(np.where(frame.depth_m > 0, frame.depth_m, np.nan), cmap="viridis")
+    fig.colorbar(im, ax=axes[1], label="depth (m)", fraction=0.046)
+    axes[1].set_title("depth", fontsize=10)
+    for ax in axes:
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _wait(predicate, timeout_s: float = _WAIT_S):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value is not None:
+            return value
+        time.sleep(0.05)
+    raise TimeoutError("the simulator did not answer in time")
+
+
+def sim_part(settings: GraspdSettings, out_dir: Path) -> bool:
+    from service.remote_devices import RemoteCamera, RemoteHand, RemoteWrist
+    from service.zenoh_io import session
+
+    endpoint = _free_endpoint()
+    zs = replace(settings.zenoh, listen=endpoint)
+    keys = wire.DeviceKeys(zs.key_prefix)
+    log = out_dir / "simulator.log"
+    print(f"\nsimulated hardware over zenoh: starting `graspd sim run` -> {endpoint} (log: {log})")
+    statuses: list[dict] = []
+    with session(zs.session_config()) as z, log.open("w") as log_file:
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "service.cli",
+                "sim",
+                "run",
+                "--connect",
+                endpoint,
+                "--object",
+                "cylinder",
+                "--camera",
+                "front",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=log_file,
+        )
+        status_sub = z.declare_subscriber(
+            keys.sim_status, lambda s: statuses.append(json.loads(s.payload.to_bytes()))
+        )
+        hand, camera, wrist = (
+            RemoteHand(z, keys),
+            RemoteCamera(z, keys, _WAIT_S),
+            RemoteWrist(z, keys),
+        )
+        try:
+            hand.wait_state(_WAIT_S)
+            frame = camera.read()
+            frame_dir = write_frame_dir(
+                out_dir / "frame_front", frame, depth_scale=settings.camera.depth_scale_m
+            )
+            _camera_picture(frame, out_dir / "camera_front.png")
+            print(
+                f"  camera frame {frame.intrinsics.width}x{frame.intrinsics.height} "
+                f"({frame.meta.get('renderer')} renderer) -> {frame_dir}, "
+                f"{out_dir / 'camera_front.png'}"
+            )
+            limits = PositionMap.from_urdf(settings.hand.urdf)
+            lo, hi = np.asarray(limits.lower_rad), np.asarray(limits.upper_rad)
+            force = settings.grip.levels_n[settings.grip.default_level]
+            hand.set_force_limits([force] * 5)
+            hand.command(lo + _THUMB_PRESHAPE * (hi - lo))
+            time.sleep(0.8)
+            hand.command(lo + _GRASP * (hi - lo))
+            threshold = settings.grip.contact_threshold_n
+
+            def touching() -> bool | None:
+                return np.count_nonzero(hand.state().contact_n >= threshold) >= 4 or None
+
+            _wait(touching)
+            time.sleep(1.0)
+            contact = hand.state().contact_n
+            print(
+                f"  closed ({settings.grip.default_level}, {force} N per finger): contact "
+                + ", ".join(f"{f} {c:.1f} N" for f, c in zip(FINGERS, contact, strict=True))
+            )
+            start = wrist.pose()
+            lifted = start.copy()
+            lifted[2, 3] += _LIFT_M
+            wrist.command_pose(lifted)
+            _wait(
+                lambda: True if np.linalg.norm(wrist.pose()[:3, 3] - lifted[:3, 3]) < 2e-3 else None
+            )
+            count = len(statuses)
+            _wait(lambda: statuses[-1] if len(statuses) > count else None)
+            before = np.asarray(statuses[-1]["objects"][0]["hand_T_obj"])
+            time.sleep(_HOLD_S)
+            count = len(statuses)
+            after_status = _wait(lambda: statuses[-1] if len(statuses) > count else None)
+            after = np.asarray(after_status["objects"][0]["hand_T_obj"])
+            slip = float(np.linalg.norm(after[:3, 3] - before[:3, 3]))
+            held = slip < _SLIP_BOUND_M and bool(
+                np.count_nonzero(hand.state().contact_n >= threshold) >= 3
+            )
+            print(
+                f"  lifted {_LIFT_M * 100:.0f} cm and held {_HOLD_S:.0f} s: cylinder moved "
+                f"{slip * 1000:.1f} mm in the hand; contact "
+                + ", ".join(f"{c:.1f}" for c in hand.state().contact_n)
+                + " N"
+            )
+            print(
+                f"  real-time factor {after_status['recent_realtime_factor']:.2f} (last "
+                f"second; {after_status['realtime_factor']:.2f} since start), "
+                f"{after_status['frames']} frames, hand touches table: "
+                f"{after_status['hand_touches_table']}"
+            )
+            print(
+                "  result: " + ("HELD" if held else "DROPPED") + " (a scripted grasp; the "
+                "planner replaces the choreography)"
+            )
+            return held
+        finally:
+            status_sub.undeclare()
+            for device in (hand, camera, wrist):
+                device.close()
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout=_WAIT_S)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+def run(settings: GraspdSettings, out_dir: Path, steps: int) -> int:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    kinematic_part(settings, out_dir, steps)
+    return 0 if sim_part(settings, out_dir) else 1

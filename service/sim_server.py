@@ -23,6 +23,7 @@ from config import GraspdSettings
 from drivers import wire
 from sim.cameras import render, with_depth_noise
 from sim.scene import SceneRequest, build_scene
+from sim.transforms import invert
 
 STATUS_PERIOD_S = 1.0
 
@@ -38,6 +39,7 @@ class RealtimeStats:
     frames: int = 0
     bad_messages: int = 0
     max_lag_s: float = 0.0
+    recent_realtime_factor: float = 0.0  # over the last status period
 
     @property
     def realtime_factor(self) -> float:
@@ -133,6 +135,7 @@ class SimServer:
         frame_period = 1.0 / min(s.sim.realtime_camera_rate_hz, s.camera.frame_rate_hz)
         next_frame = 0.0
         t0 = time.monotonic()
+        last_sim, last_wall = 0.0, 0.0
         try:
             while not stop.is_set() and (duration_s is None or stats.sim_time_s < duration_s):
                 self._apply(self._inbox.take())
@@ -158,7 +161,10 @@ class SimServer:
                     stats.dropped_s += lag  # give up on catching up this far: report it
                 if stats.steps % status_every == 0:
                     stats.bad_messages = self._inbox.bad
-                    pubs["sim_status"].put(json.dumps(stats.as_dict()).encode())
+                    span = stats.wall_time_s - last_wall
+                    stats.recent_realtime_factor = (stats.sim_time_s - last_sim) / span
+                    last_sim, last_wall = stats.sim_time_s, stats.wall_time_s
+                    pubs["sim_status"].put(json.dumps(self._status(stats)).encode())
         finally:
             for sub in subs:
                 sub.undeclare()
@@ -167,6 +173,24 @@ class SimServer:
         stats.bad_messages = self._inbox.bad
         stats.wall_time_s = time.monotonic() - t0
         return stats
+
+    def _status(self, stats: RealtimeStats) -> dict[str, object]:
+        """Timing, and the simulator's ground truth (no real device has it): each object's
+        pose in the hand frame, and whether the hand touches the table."""
+        hand_T_world = invert(self.world.wrist_pose())
+        truth = [
+            {
+                "name": o.spec.name,
+                "label": o.label,
+                "hand_T_obj": (hand_T_world @ self.world.object_pose(o)).tolist(),
+            }
+            for o in self.objects
+        ]
+        return {
+            **stats.as_dict(),
+            "objects": truth,
+            "hand_touches_table": self.world.hand_touches_table(),
+        }
 
     def _frame(self):
         frame = render(self.world, self.camera).frame
