@@ -34,8 +34,9 @@ def add_parser(sub: argparse._SubParsersAction, add_config_args: Callable, func:
         dest="objects",
         metavar="SPEC",
         help="a catalogue name (cylinder, block, sphere, cube), a URDF (also inside "
-        "pybullet_data, e.g. duck_vhacd.urdf) or a mesh; repeat for clutter (the "
-        "first is the target). Default: cylinder",
+        "pybullet_data, e.g. duck_vhacd.urdf, random_urdfs/003/003.urdf) or a mesh with an "
+        "optional scale to metres (duck.obj@0.05); repeat for clutter (the first is the "
+        "target). Default: cylinder",
     )
     p.add_argument("--camera", choices=CAMERAS, help="placement (default: camera.mount)")
     p.add_argument("--out", type=Path, help="snapshot: the frame directory; view: the PNG file")

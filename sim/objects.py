@@ -58,9 +58,19 @@ MESH_DEFAULT_MASS_KG = 0.1
 
 def resolve(spec: str, mass_kg: float | None = None) -> ObjectSpec:
     """A catalogue name, a URDF path (absolute, relative, or inside pybullet_data, e.g.
-    `duck_vhacd.urdf` or `random_urdfs/003/003.urdf`) or a mesh file (.obj/.stl)."""
+    `duck_vhacd.urdf` or `random_urdfs/003/003.urdf`) or a mesh file (.obj/.stl), whose
+    units may be scaled to metres with a suffix: `duck.obj@0.05`."""
     from dataclasses import replace
 
+    scale = 1.0
+    if "@" in spec and not Path(spec).is_file():
+        spec, _, scale_text = spec.rpartition("@")
+        try:
+            scale = float(scale_text)
+        except ValueError:
+            scale = -1.0
+        if not (0.0 < scale < 1e3):
+            raise ValueError(f"mesh scale {scale_text!r}: expected a positive number")
     if spec in CATALOGUE:
         out = CATALOGUE[spec]
         return out if mass_kg is None else replace(out, mass_kg=mass_kg)
@@ -84,4 +94,6 @@ def resolve(spec: str, mass_kg: float | None = None) -> ObjectSpec:
     name = path.stem
     if kind == "mesh" and mass_kg is None:
         mass_kg = MESH_DEFAULT_MASS_KG
-    return ObjectSpec(name, kind, mass_kg, path=path.resolve())
+    if kind != "mesh" and scale != 1.0:
+        raise ValueError(f"{path}: a scale applies to mesh files only")
+    return ObjectSpec(name, kind, mass_kg, path=path.resolve(), mesh_scale=scale)

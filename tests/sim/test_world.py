@@ -122,6 +122,7 @@ def test_grip_force_limit_sets_the_squeeze(settings: GraspdSettings) -> None:
 
 
 CATALOGUE_AND_FILES = [
+    "duck.obj@0.05",
     *CATALOGUE,
     "duck_vhacd.urdf",
     "teddy_vhacd.urdf",
