@@ -56,3 +56,48 @@ def read_joints(path: Path | str) -> dict[str, UrdfJoint]:
 
 def robot_name(path: Path | str) -> str:
     return ET.parse(path).getroot().get("name", "")
+
+
+@dataclass(frozen=True)
+class UrdfShape:
+    """One collision element: `kind` box | cylinder | sphere, its origin in the link frame,
+    and its dimensions (box: size; cylinder: radius, length; sphere: radius)."""
+
+    link: str
+    kind: str
+    xyz: tuple[float, float, float]
+    rpy: tuple[float, float, float]
+    size: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    radius: float = 0.0
+    length: float = 0.0
+
+
+def read_collisions(path: Path | str) -> list[UrdfShape]:
+    """The primitive collision geometry of every link (meshes are skipped)."""
+    root = ET.parse(path).getroot()
+
+    def vec(text: str | None) -> tuple[float, float, float]:
+        a, b, c = (float(v) for v in (text or "0 0 0").split())
+        return (a, b, c)
+
+    shapes = []
+    for link in root.iter("link"):
+        for col in link.iter("collision"):
+            origin = col.find("origin")
+            xyz = vec(origin.get("xyz") if origin is not None else None)
+            rpy = vec(origin.get("rpy") if origin is not None else None)
+            geom = col.find("geometry")
+            if geom is None:
+                continue
+            name = link.get("name", "")
+            for shape in geom:
+                if shape.tag == "box":
+                    shapes.append(UrdfShape(name, "box", xyz, rpy, size=vec(shape.get("size"))))
+                elif shape.tag == "cylinder":
+                    shapes.append(UrdfShape(name, "cylinder", xyz, rpy,
+                                            radius=float(shape.get("radius", 0)),
+                                            length=float(shape.get("length", 0))))
+                elif shape.tag == "sphere":
+                    shapes.append(UrdfShape(name, "sphere", xyz, rpy,
+                                            radius=float(shape.get("radius", 0))))
+    return shapes

@@ -37,6 +37,9 @@ DEPTH_PNG = "depth.png"
 CAMERA_JSON = "camera.json"
 MASK_PNG = "mask.png"
 TRUTH_JSON = "truth.json"
+# Optional: the hand's actuated joint angles when the frame was taken, so that perception can
+# mask the fingers a hand-mounted camera sees ({"positions_rad": {joint: angle}}).
+HAND_JSON = "hand.json"
 REQUIRED_FILES: tuple[str, ...] = (COLOR_PNG, DEPTH_PNG, CAMERA_JSON)
 
 DEFAULT_DEPTH_SCALE_M = 0.001  # millimetres, what RealSense and the simulator use
@@ -73,6 +76,7 @@ class FrameRecord:
     mask: np.ndarray | None  # (H, W) uint16 labels, 0 = background
     truth: dict[str, Any] | None
     path: Path
+    hand_positions_rad: dict[str, float] | None = None
 
 
 # --------------------------------------------------------------------------------------------
@@ -86,6 +90,7 @@ def write_frame_dir(
     depth_scale: float = DEFAULT_DEPTH_SCALE_M,
     mask: np.ndarray | None = None,
     truth: dict[str, Any] | None = None,
+    hand_positions_rad: dict[str, float] | None = None,
 ) -> Path:
     """Write `frame` (and the optional mask and truth) as a frame directory at `path`, creating
     it. Everything is checked before any file is written, so a bad frame raises ValueError and
@@ -120,6 +125,7 @@ def write_frame_dir(
     depth_units = quantise_depth(depth, depth_scale)
     mask_u16 = None if mask is None else _mask_u16(np.asarray(mask), (h, w))
     truth_text = None if truth is None else _truth_text(truth)
+    hand_text = None if hand_positions_rad is None else _hand_text(hand_positions_rad)
 
     path.mkdir(parents=True, exist_ok=True)
     _save_png(path / COLOR_PNG, Image.fromarray(np.ascontiguousarray(color)), "RGB")
@@ -133,6 +139,10 @@ def write_frame_dir(
         (path / TRUTH_JSON).unlink(missing_ok=True)
     else:
         _save_text(path / TRUTH_JSON, truth_text)
+    if hand_text is None:
+        (path / HAND_JSON).unlink(missing_ok=True)
+    else:
+        _save_text(path / HAND_JSON, hand_text)
     # camera.json last: a first write interrupted midway leaves no camera.json, and the
     # reader refuses the directory instead of pairing images with nothing.
     _save_text(path / CAMERA_JSON, json.dumps(camera, indent=2, allow_nan=False) + "\n")
@@ -183,6 +193,24 @@ def _mask_u16(mask: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     if mask.size and (mask.min() < 0 or mask.max() > _UINT16_MAX):
         raise ValueError(f"mask labels must be in 0..{_UINT16_MAX}, got {mask.min()}..{mask.max()}")
     return np.ascontiguousarray(mask, dtype=np.uint16)
+
+
+def _hand_text(positions: dict[str, float]) -> str:
+    clean = {str(k): float(v) for k, v in positions.items()}
+    if not all(math.isfinite(v) for v in clean.values()):
+        raise ValueError("hand joint angles must be finite")
+    return json.dumps({"positions_rad": clean}, indent=2) + "\n"
+
+
+def _read_hand(file: Path) -> dict[str, float]:
+    obj = _load_json_object(file)
+    positions = obj.get("positions_rad")
+    if not isinstance(positions, dict) or not all(
+        isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+        for v in positions.values()
+    ):
+        raise FrameDirError(file, "positions_rad must map joint names to finite angles")
+    return {str(k): float(v) for k, v in positions.items()}
 
 
 def _truth_text(truth: dict[str, Any]) -> str:
@@ -270,6 +298,7 @@ def _read_frame_dir(path: Path) -> tuple[FrameRecord, int | None]:
             path / MASK_PNG, bit_depth=16, colour_type=_PNG_GREY, size=size, what="16-bit greyscale"
         )
     truth = _load_json_object(path / TRUTH_JSON) if (path / TRUTH_JSON).exists() else None
+    hand = _read_hand(path / HAND_JSON) if (path / HAND_JSON).exists() else None
 
     frame = RGBDFrame(
         stamp_ns=0 if stamp_ns is None else stamp_ns,
@@ -279,7 +308,8 @@ def _read_frame_dir(path: Path) -> tuple[FrameRecord, int | None]:
         hand_T_cam=hand_T_cam,
         meta=meta,
     )
-    return FrameRecord(frame=frame, mask=mask, truth=truth, path=path), stamp_ns
+    record = FrameRecord(frame=frame, mask=mask, truth=truth, path=path, hand_positions_rad=hand)
+    return record, stamp_ns
 
 
 def _load_json_object(file: Path) -> dict[str, Any]:

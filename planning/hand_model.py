@@ -18,7 +18,8 @@ import numpy as np
 import pinocchio as pin
 
 from config.o7 import ACTUATED_JOINTS, FINGER_ACTUATED, FINGERS, TIP_FRAMES
-from config.urdf_read import read_joints, robot_name
+from config.urdf_read import read_collisions, read_joints, robot_name
+from perception.hand_mask import HandShape
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -93,6 +94,7 @@ class HandModel:
         self.frame_names: tuple[str, ...] = tuple(self._frame_id)
         self.fingers: dict[str, FingerChain] = {f: self._chain(f, urdf_joints) for f in FINGERS}
         self._tip_ids = [self._frame_id[TIP_FRAMES[f]] for f in FINGERS]
+        self._shapes = _local_shapes(self.urdf_path)
 
     @classmethod
     def from_urdf(cls, urdf: Path | str, side: str | None = None) -> HandModel:
@@ -186,6 +188,23 @@ class HandModel:
         update = pin.updateFramePlacement
         return np.array([update(self.model, self.data, i).translation for i in self._tip_ids])
 
+    def hand_shape(self, q_act: np.ndarray) -> HandShape:
+        """The URDF's collision primitives posed at q_act, in the hand frame: capsules for the
+        phalanges (cylinder plus end sphere) and the wrist, boxes for the palm."""
+        poses = self.frame_poses(q_act)
+        caps_a, caps_b, radii, box_T, box_half = [], [], [], [], []
+        for link, kind, a, b, r, T_local, half in self._shapes:
+            T = poses[link]
+            if kind == "box":
+                box_T.append(T @ T_local)
+                box_half.append(half)
+            else:
+                caps_a.append(T[:3, :3] @ a + T[:3, 3])
+                caps_b.append(T[:3, :3] @ b + T[:3, 3])
+                radii.append(r)
+        return HandShape(np.array(caps_a), np.array(caps_b), np.array(radii),
+                         np.array(box_T).reshape(-1, 4, 4), np.array(box_half).reshape(-1, 3))
+
     def frame_jacobian(self, q_act: np.ndarray, frame: str) -> np.ndarray:
         """(6, 7) Jacobian [linear; angular] of a frame's origin, hand-frame axes, with respect
         to the actuated joints."""
@@ -201,3 +220,26 @@ class HandModel:
         """(3, dof) position Jacobian of a fingertip with respect to its own actuated joints."""
         chain = self.fingers[finger]
         return self.fingertip_jacobian(q_act, finger)[:, chain.actuated_index]
+
+
+def _rpy_matrix(rpy: tuple[float, float, float]) -> np.ndarray:
+    return pin.rpy.rpyToMatrix(*rpy)
+
+
+def _local_shapes(urdf: Path) -> list[tuple]:
+    """Each collision primitive in its link frame: capsules as segment ends and a radius
+    (a sphere is a capsule of zero length), boxes as link_T_box and half extents."""
+    out = []
+    for shape in read_collisions(urdf):
+        R = _rpy_matrix(shape.rpy)
+        c = np.asarray(shape.xyz)
+        if shape.kind == "box":
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = R, c
+            out.append((shape.link, "box", None, None, 0.0, T, np.asarray(shape.size) / 2))
+        elif shape.kind == "cylinder":
+            half = R @ np.array([0.0, 0.0, shape.length / 2])
+            out.append((shape.link, "capsule", c - half, c + half, shape.radius, None, None))
+        elif shape.kind == "sphere":
+            out.append((shape.link, "capsule", c, c, shape.radius, None, None))
+    return out

@@ -159,6 +159,12 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return sim_cli.run(args, settings_of(args))
 
 
+def cmd_perceive(args: argparse.Namespace) -> int:
+    from service import perceive_cli
+
+    return perceive_cli.run(args, settings_of(args))
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from service import demo
 
@@ -222,9 +228,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "target",
-        choices=["model", "sim"],
+        choices=["model", "sim", "perception", "bvh"],
         help="model: FK and Jacobian call times; sim: render time per frame (EGL "
-        "and tiny, each camera) and lock-step physics step time",
+        "and tiny, each camera) and lock-step physics step time; perception: the pipeline "
+        "on simulated frames, per stage, scored against ground truth; bvh: BVH queries "
+        "against scipy's cKDTree",
     )
     p.add_argument(
         "--n",
@@ -232,7 +240,15 @@ def build_parser() -> argparse.ArgumentParser:
         default=20000,
         help="calls per case (model) or physics steps per case (sim); default 20000",
     )
-    p.add_argument("--frames", type=int, default=30, help="sim: frames per camera (default 30)")
+    p.add_argument(
+        "--frames",
+        type=int,
+        default=30,
+        help="sim: frames per camera; perception: frames per cell (default 30)",
+    )
+    p.add_argument(
+        "--paper-only", action="store_true", help="perception: only the paper's six cells"
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print JSON")
     add_config_args(p)
@@ -241,6 +257,10 @@ def build_parser() -> argparse.ArgumentParser:
     from service import sim_cli
 
     sim_cli.add_parser(sub, add_config_args, cmd_sim)
+
+    from service import perceive_cli
+
+    perceive_cli.add_parser(sub, add_config_args, cmd_perceive)
 
     p = sub.add_parser(
         "demo",

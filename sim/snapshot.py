@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from config import GraspdSettings
+from config.o7 import ACTUATED_JOINTS
 from drivers.frame_dir import write_frame_dir
 from drivers.types import RGBDFrame
 from sim.cameras import RenderedView, render, with_depth_noise
@@ -21,6 +22,7 @@ class Snapshot:
     frame: RGBDFrame
     mask: np.ndarray
     truth: dict[str, Any]
+    hand_positions_rad: dict[str, float]
 
 
 def truth_of(world: SimWorld, view: RenderedView) -> dict[str, Any]:
@@ -61,7 +63,9 @@ def take(world: SimWorld, camera: str, noise: bool = False, seed: int = 0) -> Sn
     truth["seed"] = seed
     if noise:
         frame = with_depth_noise(frame, world.settings, np.random.default_rng(seed))
-    return Snapshot(frame, view.mask, truth)
+    state = world.hand_state()
+    hand = dict(zip(ACTUATED_JOINTS, state.positions_rad.tolist(), strict=True))
+    return Snapshot(frame, view.mask, truth, hand)
 
 
 def write(snapshot: Snapshot, out_dir: Path, settings: GraspdSettings) -> Path:
@@ -71,4 +75,5 @@ def write(snapshot: Snapshot, out_dir: Path, settings: GraspdSettings) -> Path:
         depth_scale=settings.camera.depth_scale_m,
         mask=snapshot.mask,
         truth=snapshot.truth,
+        hand_positions_rad=snapshot.hand_positions_rad,
     )

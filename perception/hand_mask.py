@@ -1,0 +1,60 @@
+"""The hand's own geometry, to remove the fingers a hand-mounted camera sees.
+
+The caller poses the URDF's collision primitives by forward kinematics at the frame's joint
+state (`planning.hand_model.HandModel.hand_shape`) and hands them over as capsules (a segment
+and a radius: each phalanx's cylinder with its end sphere, and the wrist) and oriented boxes
+(the palm); perception only measures distances to them."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True, eq=False)
+class HandShape:
+    """Hand geometry in the hand frame at one configuration."""
+
+    seg_a: np.ndarray  # (n, 3) capsule segment ends
+    seg_b: np.ndarray  # (n, 3)
+    radii: np.ndarray  # (n,)
+    box_T: np.ndarray  # (m, 4, 4) hand_T_box
+    box_half: np.ndarray  # (m, 3)
+
+    @property
+    def aabb(self) -> tuple[np.ndarray, np.ndarray]:
+        """A box around all of it (capsules and boxes), for a cheap first cut."""
+        r = self.radii[:, None]
+        lo = [np.minimum(self.seg_a, self.seg_b) - r]
+        hi = [np.maximum(self.seg_a, self.seg_b) + r]
+        for T, h in zip(self.box_T, self.box_half, strict=True):
+            reach = np.abs(T[:3, :3]) @ h
+            lo.append((T[:3, 3] - reach)[None])
+            hi.append((T[:3, 3] + reach)[None])
+        return np.vstack(lo).min(axis=0), np.vstack(hi).max(axis=0)
+
+
+def near_hand(points_hand: np.ndarray, shape: HandShape, margin_m: float) -> np.ndarray:
+    """(N,) True where a point lies within `margin_m` of the hand's surface (or inside it)."""
+    p = np.asarray(points_hand, dtype=float)
+    out = np.zeros(len(p), dtype=bool)
+    if len(p) == 0:
+        return out
+    lo, hi = shape.aabb
+    cand = np.flatnonzero(np.all((p >= lo - margin_m) & (p <= hi + margin_m), axis=1))
+    if len(cand) == 0:
+        return out
+    q = p[cand]
+    hit = np.zeros(len(q), dtype=bool)
+    ab = shape.seg_b - shape.seg_a  # (n, 3)
+    ab2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
+    for a, d, d2, r in zip(shape.seg_a, ab, ab2, shape.radii, strict=True):
+        t = np.clip((q - a) @ d / d2, 0.0, 1.0)
+        closest = a + t[:, None] * d
+        hit |= np.einsum("ij,ij->i", q - closest, q - closest) <= (r + margin_m) ** 2
+    for T, h in zip(shape.box_T, shape.box_half, strict=True):
+        local = (q - T[:3, 3]) @ T[:3, :3]
+        hit |= np.all(np.abs(local) <= h + margin_m, axis=1)
+    out[cand] = hit
+    return out

@@ -1,0 +1,631 @@
+"""The perception pipeline, one RGB-D frame to a scene model (the paper's BVH-AABB module):
+
+validate -> crop to the workspace in image space -> bilateral filter -> deproject -> crop to the
+workspace box in the hand frame -> voxel subsampling -> remove the hand's own points ->
+statistical outlier removal -> RANSAC support plane -> seeded region growing -> the target's
+model (normals, BVH, AABBs, hull, eta, principal axes, primitive) and the obstacles.
+
+Pure: a frame, the settings and the hand's posed geometry in; a `SceneModel` out. Bad input is a
+`SceneModel` whose `failure` says what went wrong, never an exception and never a guess.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from config.schema import PerceptionSettings
+from drivers.types import RGBDFrame
+from perception import preprocess as pre
+from perception import segment, shape
+from perception.bvh import BVH
+from perception.hand_mask import HandShape, near_hand
+from perception.types import (
+    AABB,
+    Cluster,
+    ObjectModel,
+    PerceptionFailure,
+    Plane,
+    SceneModel,
+)
+
+FIT_MAX_POINTS = 800
+
+
+@dataclass(frozen=True, eq=False)
+class _MaskSource:
+    """What it takes to map every pixel (not only the sampled ones) onto the voxels."""
+
+    depth: np.ndarray  # the filtered depth crop
+    roi: tuple[int, int, int, int]
+    grid: pre.VoxelGrid
+    target_cells: np.ndarray  # bool over the grid
+    color: np.ndarray  # the frame's (H, W, 3) colour image
+    blocked_pixels: np.ndarray  # flat pixels of the hand's and of other objects' voxels
+    grow_px: int
+    colour_threshold: float
+    target_flat: np.ndarray  # sorted flat cells of the target's voxels
+    target_chroma: np.ndarray  # their mean chromaticity
+
+
+@dataclass(frozen=True, eq=False)
+class Perception:
+    """A scene model, and the target's pixels: `target_pixels` are the sampled pixels behind
+    its voxels; `target_mask` marks every valid-depth pixel whose point falls in one of them."""
+
+    scene: SceneModel
+    target_pixels: np.ndarray
+    _mask: _MaskSource | None = None
+
+    def target_mask(self, width: int, height: int) -> np.ndarray:
+        mask = np.zeros(width * height, dtype=bool)
+        src = self._mask
+        if src is None:
+            mask[self.target_pixels] = True
+            return mask.reshape(height, width)
+        v0, _, u0, _ = src.roi
+        hand_T_cam = self.scene.hand_T_cam
+        pts, pix = pre.deproject(src.depth, self._intrinsics, v0, u0)
+        ph = pts @ hand_T_cam[:3, :3].T + hand_T_cam[:3, 3]
+        lo, voxel, dims = src.grid.origin, src.grid.voxel_m, np.asarray(src.grid.dims)
+        k = np.floor((ph - lo) / voxel).astype(np.int64)
+        ok = np.all((k >= 0) & (k < dims), axis=1)
+        target = src.target_cells
+        hit = np.zeros(len(pix), dtype=bool)
+        cell = np.ravel_multi_index(k[ok].T, src.grid.dims)
+        hit[ok] = target[cell]
+        # A cell at the object's rim also holds background points (the table at its foot):
+        # a pixel joins only if its colour agrees with the target voxel it fell in.
+        at = np.clip(np.searchsorted(src.target_flat, cell), 0, len(src.target_flat) - 1)
+        own = src.target_flat[at] == cell
+        ok_idx = np.flatnonzero(ok)
+        pv, pu = np.divmod(pix[ok_idx[own]], width)
+        v0, v1, u0, u1 = src.roi
+        crop = np.asarray(src.color, dtype=np.float64)[v0:v1, u0:u1] / 255.0
+        chroma = segment.chromaticity(crop.reshape(-1, 3)).reshape(crop.shape)
+        blocked = np.zeros(width * height, dtype=bool)
+        blocked[src.blocked_pixels] = True
+        blocked = blocked.reshape(height, width)[v0:v1, u0:u1]
+        d = chroma[pv - v0, pu - u0] - src.target_chroma[at[own]]
+        hit[ok_idx[own]] &= np.einsum("ij,ij->i", d, d) <= src.colour_threshold**2
+        mask[pix[hit]] = True
+        mask = mask.reshape(height, width)
+        v0, v1, u0, u1 = src.roi
+        mask[v0:v1, u0:u1] = _grow_in_image(
+            mask[v0:v1, u0:u1],
+            src.depth,
+            chroma,
+            blocked,
+            src.grow_px,
+            src.colour_threshold,
+        )
+        return mask
+
+    @property
+    def _intrinsics(self):
+        return self.scene.intrinsics
+
+
+class _Clock:
+    def __init__(self) -> None:
+        self.timings: dict[str, float] = {}
+        self._t0 = self._last = time.perf_counter()
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.timings[stage] = (now - self._last) * 1e3
+        self._last = now
+
+    def total(self) -> dict[str, float]:
+        return {**self.timings, "total": (time.perf_counter() - self._t0) * 1e3}
+
+
+def _fail(
+    frame: RGBDFrame,
+    failure: PerceptionFailure,
+    reason: str,
+    clock: _Clock,
+    plane: Plane | None = None,
+) -> Perception:
+    scene = SceneModel(
+        None,
+        plane,
+        (),
+        np.asarray(frame.hand_T_cam, dtype=float),
+        frame.stamp_ns,
+        failure,
+        reason,
+        clock.total(),
+        frame.intrinsics,
+    )
+    return Perception(scene, np.zeros(0, dtype=np.int64))
+
+
+def _validate(frame: RGBDFrame) -> tuple[PerceptionFailure, str] | None:
+    k = frame.intrinsics
+    depth, color = np.asarray(frame.depth_m), np.asarray(frame.color)
+    if depth.shape != (k.height, k.width):
+        return PerceptionFailure.BAD_INPUT, (
+            f"depth is {depth.shape[::-1]} (w, h) but the intrinsics say {k.width}x{k.height}"
+        )
+    if color.shape != (k.height, k.width, 3):
+        return PerceptionFailure.BAD_INPUT, (
+            f"colour is {color.shape} but the intrinsics say ({k.height}, {k.width}, 3)"
+        )
+    if not (k.fx > 0 and k.fy > 0 and all(map(math.isfinite, (k.fx, k.fy, k.cx, k.cy)))):
+        return PerceptionFailure.BAD_INPUT, "focal lengths must be positive and finite"
+    T = np.asarray(frame.hand_T_cam, dtype=float)
+    if (
+        T.shape != (4, 4)
+        or not np.all(np.isfinite(T))
+        or not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6)
+        or not np.allclose(T[3], [0, 0, 0, 1])
+    ):
+        return PerceptionFailure.BAD_INPUT, "hand_T_cam must be a finite rigid transform"
+    with np.errstate(invalid="ignore"):
+        if not np.any(np.isfinite(depth) & (depth > 0)):
+            return PerceptionFailure.EMPTY_DEPTH, "the depth image has no valid reading"
+    return None
+
+
+def perceive(
+    frame: RGBDFrame,
+    settings: PerceptionSettings,
+    hand: HandShape | None = None,
+    seed_pixel: tuple[int, int] | None = None,
+) -> Perception:
+    """Segment the object to grasp. `hand` is the hand's geometry posed at the frame's joint
+    state (hand-mounted cameras see the fingers); `seed_pixel` (u, v) names the object,
+    else the cluster nearest the nominal grasp centre is the target."""
+    p, ws = settings.params, settings.workspace
+    clock = _Clock()
+    bad = _validate(frame)
+    if bad is not None:
+        return _fail(frame, *bad, clock)
+    k = frame.intrinsics
+    hand_T_cam = np.asarray(frame.hand_T_cam, dtype=float)
+    cam_T_hand = pre.invert(hand_T_cam)
+    if seed_pixel is not None and not (
+        0 <= seed_pixel[0] < k.width and 0 <= seed_pixel[1] < k.height
+    ):
+        return _fail(
+            frame,
+            PerceptionFailure.BAD_INPUT,
+            f"seed pixel {seed_pixel} lies outside the {k.width}x{k.height} image",
+            clock,
+        )
+    roi = pre.workspace_roi(k, cam_T_hand, ws)
+    if roi is None:
+        return _fail(
+            frame,
+            PerceptionFailure.NOTHING_IN_WORKSPACE,
+            "the workspace box is outside the camera's view",
+            clock,
+        )
+    v0, v1, u0, u1 = roi
+    depth = np.asarray(frame.depth_m, dtype=np.float32)[v0:v1, u0:u1]
+    depth = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32)
+    clock.lap("crop_image")
+    depth = pre.bilateral(depth, p)
+    clock.lap("bilateral")
+    stride = pre.pixel_stride(depth, k, p.voxel_size_m)
+    pts_cam, pix = pre.deproject(depth, k, v0, u0, stride)
+    pts_hand = pts_cam @ hand_T_cam[:3, :3].T + hand_T_cam[:3, 3]
+    inside = np.all((pts_hand >= ws.crop_min_m) & (pts_hand <= ws.crop_max_m), axis=1)
+    pts_cam, pts_hand, pix = pts_cam[inside], pts_hand[inside], pix[inside]
+    clock.lap("deproject_crop")
+    if len(pix) == 0:
+        return _fail(
+            frame,
+            PerceptionFailure.NOTHING_IN_WORKSPACE,
+            "no depth reading inside the workspace",
+            clock,
+        )
+    rgb = np.asarray(frame.color).reshape(-1, 3)[pix].astype(np.float64) / 255.0
+    grid = pre.VoxelGrid.over(ws.crop_min_m, ws.crop_max_m, p.voxel_size_m)
+    vox = pre.voxelize(pts_hand, pts_cam, rgb, pix, grid)
+    clock.lap("voxelize")
+    # The support plane before the outliers: the table is most of the cloud, and removing it
+    # leaves the outlier statistic to the objects (RANSAC itself is robust to outliers).
+    band = None
+    plane, on_plane = pre.support_plane(vox.cam, p)
+    if plane is not None:
+        # Drop the plane and whatever lies beneath it (the table cannot be seen through).
+        dist = plane.signed_distance(vox.cam)
+        above = dist > p.plane_distance_m
+        band = vox.subset(~above & (dist > -p.plane_distance_m))
+        vox = vox.subset(above & ~on_plane)
+    clock.lap("support_plane")
+    hand_pixels = np.zeros(0, dtype=np.int64)
+    if hand is not None:
+        is_hand = near_hand(vox.hand, hand, p.hand_mask_margin_m)
+        hand_pixels = vox.subset(is_hand).pixels
+        vox = vox.subset(~is_hand)
+    clock.lap("hand_mask")
+    vox = vox.subset(
+        pre.outlier_mask(vox, p.outlier_neighbours, p.outlier_std_ratio, p.outlier_radius_cells)
+    )
+    clock.lap("outliers")
+    if len(vox) == 0:
+        return _fail(
+            frame,
+            PerceptionFailure.NO_OBJECT,
+            "the workspace holds only the support plane",
+            clock,
+            plane,
+        )
+    radius_cells = max(1, round(p.region_radius_m / p.voxel_size_m))
+    geo = segment.components(vox.keys, radius_cells)
+    candidates = (np.bincount(geo) >= p.min_object_points)[geo]
+    if not candidates.any():
+        return _fail(
+            frame,
+            PerceptionFailure.NO_OBJECT,
+            f"no cluster of at least {p.min_object_points} voxels in the workspace",
+            clock,
+            plane,
+        )
+    seed = _seed_voxel(vox, candidates, ws.nominal_grasp_centre_m, seed_pixel, k.width, stride)
+    if seed is None:
+        return _fail(
+            frame,
+            PerceptionFailure.SEED_NOT_ON_OBJECT,
+            f"seed pixel {seed_pixel} is not on any object (no reading, the support "
+            "plane, the hand, or noise)",
+            clock,
+            plane,
+        )
+    cluster = geo == geo[seed]
+    members = segment.seeded_region_grow(
+        vox.keys, vox.colour, seed, radius_cells, p.region_colour_threshold, cluster
+    )
+    members = _absorb_fragments(members, cluster, vox.keys, radius_cells, p.min_object_points)
+    rest = segment.components(vox.keys, radius_cells, allowed=~members)
+    rest_sizes = np.bincount(rest[rest >= 0]) if np.any(rest >= 0) else np.zeros(0, int)
+    obstacle_labels = [r for r in np.argsort(-rest_sizes) if rest_sizes[r] >= p.min_object_points]
+    clock.lap("region_growing")
+    tvox = vox.subset(members)
+    if band is not None and len(band):
+        # The plane's inlier band hides the object's lowest millimetres: grow the target into
+        # band voxels that touch it and share its colour (the table's colour differs).
+        lo, hi = tvox.keys.min(axis=0) - 3, tvox.keys.max(axis=0) + 3
+        near = np.all((band.keys >= lo) & (band.keys <= hi), axis=1)
+        if near.any():
+            tvox = _reclaim(tvox, band.subset(near), radius_cells, p.region_colour_threshold)
+    extent = float(np.linalg.norm(np.ptp(tvox.hand, axis=0)))
+    if extent < p.min_object_extent_m:
+        return _fail(
+            frame,
+            PerceptionFailure.OBJECT_TOO_SMALL,
+            f"the object spans {extent * 1e3:.1f} mm, less than "
+            f"{p.min_object_extent_m * 1e3:.0f} mm",
+            clock,
+            plane,
+        )
+    if extent > p.max_object_extent_m:
+        return _fail(
+            frame,
+            PerceptionFailure.OBJECT_TOO_LARGE,
+            f"the object spans {extent * 1e3:.0f} mm, more than "
+            f"{p.max_object_extent_m * 1e3:.0f} mm",
+            clock,
+            plane,
+        )
+    obstacles = tuple(_cluster(vox.subset(rest == r), p.bvh_leaf_size) for r in obstacle_labels)
+    clock.lap("clusters")
+    model = _object_model(tvox, hand_T_cam, plane, p, clock.lap)
+    scene = SceneModel(
+        model, plane, obstacles, hand_T_cam, frame.stamp_ns, None, "", clock.total(), k
+    )
+    cells = np.zeros(grid.size, dtype=bool)
+    cells[tvox.flat] = True
+    blocked = np.concatenate([hand_pixels, *(ob.pixels for ob in obstacles)])
+    order = np.argsort(tvox.flat)
+    source = _MaskSource(
+        depth,
+        roi,
+        grid,
+        cells,
+        np.asarray(frame.color),
+        blocked,
+        p.mask_grow_px,
+        p.region_colour_threshold,
+        tvox.flat[order],
+        segment.chromaticity(tvox.colour)[order],
+    )
+    return Perception(scene, tvox.pixels, source)
+
+
+def _seed_voxel(
+    vox: pre.VoxelCloud,
+    candidates: np.ndarray,
+    centre: tuple[float, float, float],
+    seed_pixel: tuple[int, int] | None,
+    width: int,
+    stride: int,
+) -> int | None:
+    """The voxel to grow the target from: the one behind the client's seed pixel (the nearest
+    sampled pixel within two sampling steps), else the one nearest the nominal grasp centre."""
+    if seed_pixel is not None:
+        owner = np.repeat(np.arange(len(vox)), np.diff(vox.offsets))
+        v, u = np.divmod(vox.pixels, width)
+        d2 = (u - seed_pixel[0]) ** 2 + (v - seed_pixel[1]) ** 2
+        best = int(np.argmin(d2)) if len(d2) else -1
+        if best < 0 or d2[best] > (2 * stride) ** 2 or not candidates[owner[best]]:
+            return None
+        return int(owner[best])
+    idx = np.flatnonzero(candidates)
+    d = np.linalg.norm(vox.hand[idx] - np.asarray(centre), axis=1)
+    return int(idx[np.argmin(d)])
+
+
+def _absorb_fragments(
+    members: np.ndarray, cluster: np.ndarray, keys: np.ndarray, radius_cells: int, min_voxels: int
+) -> np.ndarray:
+    """Pieces of the target's spatial cluster that the colour test left out but that are too
+    small to be an object and border only the target (a highlight, a printed label): the
+    target's. Larger pieces stay out: another object touching it."""
+    idx = np.flatnonzero(cluster)
+    rest = ~members[idx]
+    if not rest.any():
+        return members
+    labels = segment.components(keys[idx], radius_cells, allowed=rest)
+    labels[~rest] = labels.max() + 1  # the target as one region
+    merged = segment.absorb_fragments(labels, keys[idx], radius_cells, min_voxels)
+    out = members.copy()
+    out[idx] = merged == labels.max()
+    return out
+
+
+def _cluster(vox: pre.VoxelCloud, leaf_size: int) -> Cluster:
+    return Cluster(
+        vox.cam,
+        vox.hand,
+        vox.pixels,
+        AABB.of_points(vox.cam),
+        AABB.of_points(vox.hand),
+        BVH.build(vox.hand, leaf_size),
+    )
+
+
+def _object_model(
+    tvox: pre.VoxelCloud, hand_T_cam: np.ndarray, plane: Plane | None, p, lap: Callable[[str], None]
+) -> ObjectModel:
+    R, t = hand_T_cam[:3, :3], hand_T_cam[:3, 3]
+    cluster = _cluster(tvox, p.bvh_leaf_size)
+    lap("bvh")
+    normals_cam = shape.estimate_normals(tvox.cam, p.normal_max_neighbours, np.zeros(3))
+    normals_hand = normals_cam @ R.T
+    lap("normals")
+    hull = shape.hull_volume(tvox.hand)
+    eta = shape.eta_empty(tvox.hand, cluster.aabb_hand)
+    _, axes_hand, _ = shape.principal_axes(tvox.hand)
+    up_hand = None if plane is None else R @ plane.normal
+    view_hand = t  # the camera's origin in the hand frame
+    # The fit needs the surface's shape, not every voxel: a deterministic subsample bounds
+    # its time on close views with thousands of voxels.
+    step = max(1, len(tvox.hand) // FIT_MAX_POINTS)
+    primitive = shape.fit_best(
+        tvox.hand[::step], up_hand, view_hand, max_rms_m=p.primitive_max_rms_m
+    )
+    primitive = _complete_unseen(
+        primitive,
+        tvox.hand,
+        up_hand,
+        None if plane is None else plane.offset - up_hand @ t,
+        view_hand,
+    )
+    if plane is not None:
+        primitive = _stand_on_support(
+            primitive, up_hand, plane.offset - up_hand @ t, p.support_completion_max_m
+        )
+    lap("shape")
+    centre_hand = primitive.centre if primitive.kind != "none" else cluster.aabb_hand.centre
+    centre_cam = R.T @ (centre_hand - t)
+    return ObjectModel(
+        cluster=cluster,
+        normals_cam=normals_cam,
+        normals_hand=normals_hand,
+        hull_volume_m3=hull,
+        eta_empty=eta,
+        centre_cam=centre_cam,
+        centre_hand=centre_hand,
+        axes_cam=R.T @ axes_hand,
+        axes_hand=axes_hand,
+        primitive_hand=primitive,
+    )
+
+
+def _stand_on_support(prim, up: np.ndarray, offset: float, max_gap_m: float):
+    """Objects stand on the support: the plane under a cylinder or box hides its lowest few
+    millimetres (they fall within the plane's inlier band), so a fit to what is seen stops
+    short of the table. When the primitive's axis is vertical and its bottom floats at most
+    `max_gap_m` above the plane, extend it down to the plane; its centre moves by half the gap.
+    `up` and `offset` are the plane in the hand frame (up . p + offset = 0)."""
+    from dataclasses import replace
+
+    if prim.kind not in ("cylinder", "box"):
+        return prim
+    axes = np.asarray(prim.axes)
+    if prim.kind == "cylinder":
+        j = 2
+        length = float(prim.dims["height_m"])
+    else:
+        j = int(np.argmax(np.abs(axes.T @ up)))
+        length = float(prim.dims["size_m"][j])
+    a = axes[:, j] * np.sign(axes[:, j] @ up)
+    if a @ up < np.cos(np.radians(10.0)):
+        return prim
+    bottom = prim.centre - a * length / 2
+    gap = float(up @ bottom + offset)
+    if not 0.0 < gap <= max_gap_m:
+        return prim
+    dims = dict(prim.dims)
+    if prim.kind == "cylinder":
+        dims["height_m"] = length + gap
+    else:
+        size = list(dims["size_m"])
+        size[j] = length + gap
+        dims["size_m"] = tuple(size)
+    return replace(prim, centre=prim.centre - a * gap / 2, dims=dims)
+
+
+def _reclaim(
+    tvox: pre.VoxelCloud,
+    band: pre.VoxelCloud,
+    radius_cells: int,
+    colour_threshold: float,
+    rounds: int = 4,
+) -> pre.VoxelCloud:
+    """Band voxels joined to the target by region growing (adjacent, same chromaticity)."""
+    taken = np.zeros(len(band), dtype=bool)
+    front_keys, front_chroma = tvox.keys, segment.chromaticity(tvox.colour)
+    band_chroma = segment.chromaticity(band.colour)
+    for _ in range(rounds):
+        free = np.flatnonzero(~taken)
+        if len(free) == 0 or len(front_keys) == 0:
+            break
+        index = pre.NeighbourIndex(np.vstack([front_keys, band.keys[free]]), radius_cells)
+        offs = segment.neighbour_offsets(radius_cells)
+        nb = index.neighbours(offs, np.arange(len(front_keys), len(front_keys) + len(free)))
+        n_front = len(front_keys)
+        is_front = (nb >= 0) & (nb < n_front)
+        diff = np.where(
+            is_front[..., None],
+            front_chroma[np.clip(nb, 0, n_front - 1)] - band_chroma[free][:, None, :],
+            np.inf,
+        )
+        close = np.any(
+            np.einsum(
+                "ijk,ijk->ij", np.nan_to_num(diff, posinf=9.0), np.nan_to_num(diff, posinf=9.0)
+            )
+            <= colour_threshold**2,
+            axis=1,
+        )
+        new = free[close]
+        if len(new) == 0:
+            break
+        taken[new] = True
+        # A reclaimed voxel carries the colour of the target voxel it joined (no drift).
+        j = np.argmax(np.where(is_front[close], 1, 0), axis=1)
+        front_keys = band.keys[new]
+        front_chroma = front_chroma[np.clip(nb[close], 0, n_front - 1)[np.arange(len(new)), j]]
+    if not taken.any():
+        return tvox
+    extra = band.subset(taken)
+    return pre.VoxelCloud(
+        np.vstack([tvox.hand, extra.hand]),
+        np.vstack([tvox.cam, extra.cam]),
+        np.vstack([tvox.colour, extra.colour]),
+        np.vstack([tvox.keys, extra.keys]),
+        np.concatenate([tvox.flat, extra.flat]),
+        np.concatenate([tvox.pixels, extra.pixels]),
+        np.concatenate([tvox.offsets, tvox.offsets[-1] + extra.offsets[1:]]),
+    )
+
+
+def _grow_in_image(
+    mask: np.ndarray,
+    depth: np.ndarray,
+    chroma: np.ndarray,
+    blocked: np.ndarray,
+    steps: int,
+    colour_threshold: float,
+    max_jump_m: float = 0.005,
+) -> np.ndarray:
+    """Grow a target mask into 4-neighbour pixels that continue its surface (depth within
+    max_jump_m of the pixel it grows from) and its colour: recovers the object's rim that the
+    voxel stages shave off (its foot in the plane's inlier band, rim voxels the outlier filter
+    dropped), never crossing onto the table, the hand or another object. A grown pixel carries
+    the colour of the mask pixel it came from, so colours cannot drift step by step."""
+    m = mask.copy()
+    ref = np.where(m[..., None], chroma, 0.0)
+    free = (depth > 0) & ~blocked
+    h, w = m.shape
+    for _ in range(steps):
+        grown = np.zeros_like(m)
+        new_ref = ref.copy()
+        for dv, du in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            s_sl = (slice(max(0, -dv), h - max(0, dv)), slice(max(0, -du), w - max(0, du)))
+            dst = (slice(max(0, dv), h - max(0, -dv)), slice(max(0, du), w - max(0, -du)))
+            ok = m[s_sl] & ~m[dst] & ~grown[dst] & free[dst]
+            ok &= np.abs(depth[dst] - depth[s_sl]) <= max_jump_m
+            dc = chroma[dst] - ref[s_sl]
+            ok &= np.einsum("ijk,ijk->ij", dc, dc) <= colour_threshold**2
+            grown[dst] |= ok
+            new_ref[dst] = np.where(ok[..., None], ref[s_sl], new_ref[dst])
+        if not grown.any():
+            break
+        m |= grown
+        ref = new_ref
+    return m
+
+
+# A flat face whose points reach at most this share past the inscribed circle is a disk.
+_DISK_REACH = 1.15
+
+
+def _complete_unseen(
+    prim, points: np.ndarray, up: np.ndarray | None, plane_offset: float | None, view: np.ndarray
+):
+    """Fill in a box's sizes the view could not measure (`size_observed` 0: one face seen
+    along that axis, the centre on that face). Along the support's normal the object stands on
+    the plane, so its height reaches down to it (a camera above sees only the top); a top face
+    that is round rather than square is a cylinder's. Along a horizontal axis the depth behind
+    the only visible face is not in the data: assume a square footprint (the depth equals the
+    other horizontal size) and push the centre back from the camera by half of it. Both are
+    priors, not measurements: `size_observed` stays 0 so that a planner can tell."""
+    from dataclasses import replace
+
+    if prim.kind != "box" or "size_observed" not in prim.dims:
+        return prim
+    seen = np.asarray(prim.dims["size_observed"], dtype=float)
+    if np.all(seen > 0):
+        return prim
+    axes = np.asarray(prim.axes)
+    size = np.asarray(prim.dims["size_m"], dtype=float).copy()
+    centre = np.asarray(prim.centre, dtype=float).copy()
+    vertical = -1 if up is None else int(np.argmax(np.abs(axes.T @ up)))
+    for j in np.flatnonzero(seen == 0):
+        a = axes[:, j]
+        if j == vertical and plane_offset is not None:
+            a = a * np.sign(a @ up)
+            height = float(up @ centre + plane_offset)  # the top face above the plane
+            if height <= 0:
+                continue
+            size[j] = height
+            centre = centre - a * height / 2
+        else:
+            others = [i for i in range(3) if i != j and i != vertical and seen[i] > 0]
+            if not others:
+                continue
+            size[j] = size[others[0]]
+            away = np.sign(a @ (centre - view)) or 1.0
+            centre = centre + a * away * size[j] / 2
+    dims = {**prim.dims, "size_m": tuple(float(v) for v in size)}
+    out = replace(prim, centre=centre, dims=dims)
+    if vertical >= 0 and seen[vertical] == 0 and plane_offset is not None:
+        return _as_cylinder_if_round(out, points, vertical)
+    return out
+
+
+def _as_cylinder_if_round(box, points: np.ndarray, vertical: int):
+    from dataclasses import replace
+
+    axes = np.asarray(box.axes)
+    horiz = [i for i in range(3) if i != vertical]
+    size = np.asarray(box.dims["size_m"])
+    rel = (points - box.centre) @ axes[:, horiz]
+    r = float(np.mean(size[horiz]) / 2)
+    if r <= 0 or np.max(np.linalg.norm(rel, axis=1)) > _DISK_REACH * r:
+        return box
+    a = axes[:, vertical]
+    x = axes[:, horiz[0]]
+    cyl_axes = np.column_stack([x, np.cross(a, x), a])
+    return replace(
+        box, kind="cylinder", axes=cyl_axes, dims={"radius_m": r, "height_m": float(size[vertical])}
+    )

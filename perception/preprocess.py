@@ -1,0 +1,262 @@
+"""From an RGB-D frame to a clean voxel cloud of the workspace: the stages before
+segmentation. Pure functions; each keeps, for every surviving point or voxel, the pixels it
+came from, so that a segmentation maps back onto the image."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+
+from config.schema import PerceptionParams, WorkspaceSettings
+from drivers.types import CameraIntrinsics
+from perception.types import Plane
+
+
+def invert(T: np.ndarray) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = T[:3, :3].T
+    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return out
+
+
+def workspace_roi(
+    k: CameraIntrinsics, cam_T_hand: np.ndarray, ws: WorkspaceSettings
+) -> tuple[int, int, int, int] | None:
+    """The image rectangle (v0, v1, u0, u1), end-exclusive, that the workspace box projects
+    into: cropping there first skips most of the pixels that are not the object. The whole
+    image when the box reaches behind the camera; None when it projects outside the image."""
+    lo, hi = np.asarray(ws.crop_min_m), np.asarray(ws.crop_max_m)
+    corners = np.array(
+        [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+    )
+    c = corners @ cam_T_hand[:3, :3].T + cam_T_hand[:3, 3]
+    if np.all(c[:, 2] <= 0):
+        return None
+    if np.any(c[:, 2] <= 1e-6):
+        return 0, k.height, 0, k.width
+    u = k.fx * c[:, 0] / c[:, 2] + k.cx
+    v = k.fy * c[:, 1] / c[:, 2] + k.cy
+    u0, u1 = max(0, int(np.floor(u.min()))), min(k.width, int(np.ceil(u.max())) + 1)
+    v0, v1 = max(0, int(np.floor(v.min()))), min(k.height, int(np.ceil(v.max())) + 1)
+    if u0 >= u1 or v0 >= v1:
+        return None
+    return v0, v1, u0, u1
+
+
+def bilateral(depth: np.ndarray, params: PerceptionParams) -> np.ndarray:
+    """Edge-preserving smoothing of metric depth; pixels without a reading stay without."""
+    if params.bilateral_kernel_px <= 1 or depth.size == 0:
+        return depth
+    img = o3d.t.geometry.Image(o3d.core.Tensor(np.ascontiguousarray(depth, dtype=np.float32)))
+    out = (
+        img.filter_bilateral(
+            params.bilateral_kernel_px,
+            params.bilateral_sigma_depth_m,
+            params.bilateral_sigma_space_px,
+        )
+        .as_tensor()
+        .numpy()[..., 0]
+    )
+    return np.where(depth > 0, out, 0.0).astype(np.float32)
+
+
+def pixel_stride(depth: np.ndarray, k: CameraIntrinsics, voxel_m: float) -> int:
+    """Sample every n-th pixel so that each voxel still gathers about four samples per face
+    at the median depth: a close camera puts dozens of pixels in a voxel, and deprojecting all
+    of them buys no accuracy. Between 1 and 4."""
+    valid = depth[depth > 0]
+    if valid.size == 0:
+        return 1
+    footprint = float(np.median(valid[:: max(1, valid.size // 4096)])) / k.fx
+    return int(np.clip(np.floor(voxel_m / (2.0 * footprint)), 1, 4))
+
+
+def deproject(
+    depth: np.ndarray, k: CameraIntrinsics, v0: int, u0: int, stride: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
+    """Points (N, 3) in the camera frame of the valid pixels of a depth crop whose top-left
+    pixel is (u0, v0), taking every `stride`-th row and column, and their flat pixel indices
+    in the full image."""
+    sub = depth[::stride, ::stride]
+    vv, uu = np.nonzero(sub > 0)
+    z = sub[vv, uu].astype(np.float64)
+    v, u = vv * stride + v0, uu * stride + u0
+    pts = np.empty((len(z), 3))
+    pts[:, 0] = (u - k.cx) * z / k.fx
+    pts[:, 1] = (v - k.cy) * z / k.fy
+    pts[:, 2] = z
+    return pts, v * k.width + u
+
+
+@dataclass(frozen=True)
+class VoxelGrid:
+    """A dense voxel grid over the workspace box in the hand frame."""
+
+    origin: np.ndarray  # the box's min corner
+    voxel_m: float
+    dims: tuple[int, int, int]
+
+    @classmethod
+    def over(cls, lo: np.ndarray, hi: np.ndarray, voxel_m: float) -> VoxelGrid:
+        lo = np.asarray(lo, dtype=float)
+        dims = np.maximum(1, np.ceil((np.asarray(hi) - lo) / voxel_m).astype(int))
+        return cls(lo, voxel_m, (int(dims[0]), int(dims[1]), int(dims[2])))
+
+    @property
+    def size(self) -> int:
+        return self.dims[0] * self.dims[1] * self.dims[2]
+
+    def keys(self, points_hand: np.ndarray) -> np.ndarray:
+        k = np.floor((points_hand - self.origin) / self.voxel_m).astype(np.int64)
+        return np.clip(k, 0, np.asarray(self.dims) - 1)
+
+    def flat(self, keys: np.ndarray) -> np.ndarray:
+        return np.ravel_multi_index(keys.T, self.dims)
+
+
+@dataclass(frozen=True, eq=False)
+class VoxelCloud:
+    """Voxel centroids with their mean colour, and the sampled pixels behind each voxel (CSR:
+    `pixels[offsets[i]:offsets[i + 1]]` are voxel i's)."""
+
+    hand: np.ndarray  # (V, 3) centroids, hand frame
+    cam: np.ndarray  # (V, 3) centroids, camera frame
+    colour: np.ndarray  # (V, 3) mean RGB in [0, 1]
+    keys: np.ndarray  # (V, 3) int voxel coordinates in the grid
+    flat: np.ndarray  # (V,) flat grid index
+    pixels: np.ndarray
+    offsets: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.hand)
+
+    def subset(self, keep: np.ndarray) -> VoxelCloud:
+        keep = np.flatnonzero(keep) if keep.dtype == bool else keep
+        counts = np.diff(self.offsets)[keep]
+        ends = np.cumsum(counts)
+        total = int(ends[-1]) if len(ends) else 0
+        idx = np.arange(total) + np.repeat(self.offsets[keep] - (ends - counts), counts)
+        return VoxelCloud(
+            self.hand[keep],
+            self.cam[keep],
+            self.colour[keep],
+            self.keys[keep],
+            self.flat[keep],
+            self.pixels[idx],
+            np.concatenate([[0], ends]),
+        )
+
+
+def voxelize(
+    points_hand: np.ndarray,
+    points_cam: np.ndarray,
+    colour: np.ndarray,
+    pixels: np.ndarray,
+    grid: VoxelGrid,
+) -> VoxelCloud:
+    """Average the points (and colours) falling in each occupied voxel of the grid."""
+    flat = grid.flat(grid.keys(points_hand))
+    occupied, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
+    n = counts.astype(float)[:, None]
+
+    def mean(a: np.ndarray) -> np.ndarray:
+        return (
+            np.stack([np.bincount(inverse, a[:, j], len(occupied)) for j in range(3)], axis=1) / n
+        )
+
+    order = np.argsort(inverse, kind="stable")
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    vkeys = np.stack(np.unravel_index(occupied, grid.dims), axis=1)
+    return VoxelCloud(
+        mean(points_hand), mean(points_cam), mean(colour), vkeys, occupied, pixels[order], offsets
+    )
+
+
+class NeighbourIndex:
+    """Voxel neighbourhood lookups as flat-index arithmetic on a grid padded by `radius`
+    cells: a neighbour at offset o of voxel i is `grid[flat_i + flat(o)]`, one gather for all
+    voxels and offsets at once."""
+
+    def __init__(self, keys: np.ndarray, radius_cells: int) -> None:
+        r = radius_cells
+        self.dims = tuple(int(v) for v in keys.max(axis=0) + 2 * r + 1) if len(keys) else (1, 1, 1)
+        self.flat = (
+            np.ravel_multi_index((keys + r).T, self.dims) if len(keys) else np.zeros(0, np.int64)
+        )
+        self.grid = np.full(int(np.prod(self.dims)), -1, dtype=np.int64)
+        self.grid[self.flat] = np.arange(len(keys))
+        self.radius = r
+
+    def offsets(self, offs: np.ndarray) -> np.ndarray:
+        strides = np.array([self.dims[1] * self.dims[2], self.dims[2], 1])
+        return offs @ strides
+
+    def neighbours(self, offs: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        """(n, len(offs)) voxel index of each neighbour, -1 where the cell is empty."""
+        flat = self.flat if rows is None else self.flat[rows]
+        return self.grid[flat[:, None] + self.offsets(offs)[None, :]]
+
+
+def _offsets_by_distance(radius_cells: int) -> tuple[np.ndarray, np.ndarray]:
+    r = radius_cells
+    g = np.mgrid[-r : r + 1, -r : r + 1, -r : r + 1].reshape(3, -1).T
+    d = np.sqrt(np.einsum("ij,ij->i", g, g))
+    keep = (d > 0) & (d <= r + 1e-9)
+    order = np.argsort(d[keep], kind="stable")
+    return g[keep][order], d[keep][order]
+
+
+def outlier_mask(
+    vox: VoxelCloud, neighbours: int, std_ratio: float, radius_cells: int = 3
+) -> np.ndarray:
+    """Statistical outlier removal on the voxel grid: a voxel's mean distance to its k nearest
+    occupied voxels (searched within radius_cells; missing neighbours count as just beyond)
+    against the cloud's mean plus std_ratio standard deviations. On voxel centres this is the
+    classic kNN statistic at grid resolution, without a KD-tree."""
+    n = len(vox)
+    if n <= neighbours:
+        return np.ones(n, dtype=bool)
+    offs, dist = _offsets_by_distance(radius_cells)
+    hit = NeighbourIndex(vox.keys, radius_cells).neighbours(offs) >= 0
+    take = hit & (np.cumsum(hit, axis=1, dtype=np.int16) <= neighbours)
+    found = take.sum(axis=1)
+    mean_d = (take @ dist + (neighbours - found) * (radius_cells + 1)) / neighbours
+    # Grid distances are quantised and a clean surface's statistic barely varies, so mean +
+    # std_ratio * std alone would shave a surface's rim (a rim voxel has half its neighbours):
+    # a voxel whose neighbours lie on average within the search radius is never an outlier.
+    limit = max(mean_d.mean() + std_ratio * mean_d.std(), float(radius_cells))
+    return mean_d <= limit
+
+
+def support_plane(
+    points_cam: np.ndarray, params: PerceptionParams
+) -> tuple[Plane | None, np.ndarray]:
+    """RANSAC's dominant plane, if it is large enough to be the support (a table spans beyond
+    any object the hand can hold): the plane and its inlier mask, else (None, all False)."""
+    none = np.zeros(len(points_cam), dtype=bool)
+    if len(points_cam) < 50:
+        return None, none
+    o3d.utility.random.seed(params.seed)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_cam))
+    model, inliers = cloud.segment_plane(params.plane_distance_m, 3, params.plane_iterations)
+    inliers = np.asarray(inliers, dtype=np.int64)
+    if len(inliers) < 50:
+        return None, none
+    n = np.asarray(model[:3], dtype=float)
+    d = float(model[3]) / np.linalg.norm(n)
+    n = n / np.linalg.norm(n)
+    if d < 0:  # orient the normal toward the camera (the origin): the free side
+        n, d = -n, -d
+    pts = points_cam[inliers]
+    # In-plane extent: project onto two axes spanning the plane.
+    a = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(n, a)
+    span = max(np.ptp(pts @ a), np.ptp(pts @ b))
+    if span < params.plane_min_extent_m:
+        return None, none
+    mask = none.copy()
+    mask[inliers] = True
+    return Plane(n, d, len(inliers)), mask

@@ -1,0 +1,1 @@
+"""Evaluation against the simulator's ground truth: metrics, trials, the paper's tables."""

@@ -1,0 +1,209 @@
+"""The pipeline against the simulator's ground truth, and every bad input.
+
+Truth: the rendered label mask (restricted to valid depth) and each object's pose and
+primitive in truth.json. The bounds here are what must never regress; the benchmark
+(`graspd bench perception`) measures against the design's tighter targets."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from config import GraspdSettings, load_settings
+from drivers.types import RGBDFrame
+from perception.pipeline import perceive
+from perception.types import PerceptionFailure
+from service.eval.metrics import segmentation_score
+from service.perceive_cli import hand_shape_for
+from sim import snapshot
+from sim.scene import SceneRequest, build_scene
+
+
+@pytest.fixture(scope="module")
+def settings() -> GraspdSettings:
+    return load_settings(env={})
+
+
+def shoot(settings, objects=("cylinder",), camera="front", noise=False, **kw):
+    world, _ = build_scene(settings, SceneRequest(objects=objects, **kw), "tiny")
+    with world:
+        return snapshot.take(world, camera, noise=noise)
+
+
+def run(settings, shot, **kw):
+    hand = hand_shape_for(settings, shot.hand_positions_rad)
+    return perceive(shot.frame, settings.for_perception(), hand, **kw)
+
+
+def score(result, shot, label):
+    k = shot.frame.intrinsics
+    return segmentation_score(
+        result.target_mask(k.width, k.height), shot.mask == label, shot.frame.depth_m > 0
+    )
+
+
+@pytest.mark.parametrize("camera", ["front", "wrist", "top", "fixed"])
+@pytest.mark.parametrize("obj", ["cylinder", "block"])
+def test_paper_objects_segment_against_ground_truth(settings, obj: str, camera: str) -> None:
+    shot = shoot(settings, (obj,), camera)
+    result = run(settings, shot)
+    assert result.scene.found, result.scene.reason
+    target = shot.truth["objects"][0]
+    s = score(result, shot, target["label"])
+    assert s.iou >= 0.95, s
+    t = result.scene.target
+    prim = t.primitive_hand
+    assert prim.kind == {"cylinder": "cylinder", "block": "box"}[obj]
+    err = t.centre_hand - np.asarray(target["centre_hand"])
+    seen = np.asarray(prim.dims.get("size_observed", (1.0, 1.0, 1.0)))
+    # Along an axis where the view shows one face only, the depth is a prior (flagged as
+    # unobserved): the centre is checked along the axes the view measures.
+    err_axes = np.abs(np.asarray(prim.axes).T @ err)
+    assert np.all(err_axes[seen > 0] < 0.003), f"centre off by {err_axes * 1e3} mm"
+    if obj == "block" and camera in ("top", "fixed"):
+        assert np.all(seen > 0) or camera == "top"
+    # The hand-frame AABB is tight around the hand-frame points, axis-aligned.
+    assert np.allclose(t.cluster.aabb_hand.min, t.cluster.points_hand.min(axis=0))
+    assert 0.0 <= t.eta_empty <= 1.0 and t.hull_volume_m3 > 0
+
+
+def test_noise_keeps_the_segmentation(settings) -> None:
+    shot = shoot(settings, ("cylinder",), "front", noise=True)
+    result = run(settings, shot)
+    assert result.scene.found
+    assert score(result, shot, shot.truth["objects"][0]["label"]).iou >= 0.9
+
+
+def test_touching_objects_of_different_colours_stay_apart(settings) -> None:
+    world, placed = build_scene(settings, SceneRequest(objects=("cylinder",)), "tiny")
+    with world:
+        # The cube stands against the cylinder's side (radius 28 mm + half side 25 mm).
+        from sim.objects import resolve
+
+        world.add_object(resolve("cube"), (0.0, 0.0531))
+        world.step(300)
+        assert world.objects[1].body and placed
+        shot = snapshot.take(world, "fixed")
+    result = run(settings, shot)
+    assert result.scene.found
+    cyl, cube = shot.truth["objects"][0], shot.truth["objects"][1]
+    s = score(result, shot, cyl["label"])
+    assert s.iou >= 0.9, s
+    assert len(result.scene.obstacles) >= 1
+    # The cube's pixels went to an obstacle, not to the target.
+    k = shot.frame.intrinsics
+    target = result.target_mask(k.width, k.height)
+    assert np.count_nonzero(target & (shot.mask == cube["label"])) < 0.02 * target.sum()
+
+
+def test_separate_objects_make_separate_clusters_and_the_seed_picks(settings) -> None:
+    from sim.objects import resolve
+
+    world, _ = build_scene(settings, SceneRequest(objects=("cylinder",)), "tiny")
+    with world:
+        # Both inside the workspace, apart from the cylinder: farther out, and farther along.
+        world.add_object(resolve("cube"), (0.0, -0.09))
+        world.add_object(resolve("sphere"), (0.085, 0.0))
+        world.step(300)
+        shot = snapshot.take(world, "fixed")
+    result = run(settings, shot)
+    assert result.scene.found and len(result.scene.obstacles) == 2
+    assert score(result, shot, shot.truth["objects"][0]["label"]).iou >= 0.95
+    for other in shot.truth["objects"][1:]:
+        px = np.argwhere((shot.mask == other["label"]) & (shot.frame.depth_m > 0))
+        v, u = px[len(px) // 2]
+        picked = run(settings, shot, seed_pixel=(int(u), int(v)))
+        assert picked.scene.found, picked.scene.reason
+        assert score(picked, shot, other["label"]).iou >= 0.9, other["name"]
+
+
+def test_fingers_in_view_are_not_the_object(settings) -> None:
+    """The wrist camera looks along the fingers; curled fingers sit beside the cylinder."""
+    world, _ = build_scene(settings, SceneRequest(objects=("cylinder",)), "tiny")
+    with world:
+        q = world.lower_act + np.array([0.0, 0.0, 0.0, 0.45, 0.45, 0.45, 0.45]) * (
+            world.upper_act - world.lower_act
+        )
+        world.command_hand(q)
+        world.step(800)
+        shot = snapshot.take(world, "wrist")
+    hand_pixels = (shot.mask == 1) & (shot.frame.depth_m > 0)
+    assert hand_pixels.sum() > 5000  # the fingers are in sight
+    result = run(settings, shot)
+    assert result.scene.found
+    k = shot.frame.intrinsics
+    target = result.target_mask(k.width, k.height)
+    assert np.count_nonzero(target & hand_pixels) < 0.01 * target.sum()
+    assert score(result, shot, shot.truth["objects"][0]["label"]).iou >= 0.9
+
+
+def _frame_with(shot, **changes) -> RGBDFrame:
+    return replace(shot.frame, **changes)
+
+
+@pytest.fixture(scope="module")
+def base_shot(settings):
+    return shoot(settings, ("cylinder",), "front")
+
+
+@pytest.mark.parametrize(
+    ("change", "failure"),
+    [
+        ({"depth_m": "zeros"}, PerceptionFailure.EMPTY_DEPTH),
+        ({"depth_m": "nan"}, PerceptionFailure.EMPTY_DEPTH),
+        ({"depth_m": "small"}, PerceptionFailure.BAD_INPUT),
+        ({"color": "small"}, PerceptionFailure.BAD_INPUT),
+        ({"hand_T_cam": "nan"}, PerceptionFailure.BAD_INPUT),
+        ({"hand_T_cam": "scaled"}, PerceptionFailure.BAD_INPUT),
+        ({"depth_m": "far"}, PerceptionFailure.NOTHING_IN_WORKSPACE),
+    ],
+)
+def test_bad_frames_give_a_typed_failure(settings, base_shot, change, failure) -> None:
+    f = base_shot.frame
+    key, kind = next(iter(change.items()))
+    value = {
+        ("depth_m", "zeros"): np.zeros_like(f.depth_m),
+        ("depth_m", "nan"): np.full_like(f.depth_m, np.nan),
+        ("depth_m", "small"): f.depth_m[:100, :100],
+        ("color", "small"): f.color[:, :10],
+        ("hand_T_cam", "nan"): np.full((4, 4), np.nan),
+        ("hand_T_cam", "scaled"): f.hand_T_cam @ np.diag([2.0, 2.0, 2.0, 1.0]),
+        ("depth_m", "far"): np.full_like(f.depth_m, 2.5),
+    }[(key, kind)]
+    result = perceive(_frame_with(base_shot, **{key: value}), settings.for_perception())
+    assert not result.scene.found
+    assert result.scene.failure == failure, result.scene.reason
+    assert result.scene.reason
+
+
+def test_only_the_table_is_no_object(settings) -> None:
+    world, _ = build_scene(
+        settings, SceneRequest(objects=("cube",), offset_m=(0.6, 0.4, 0)), "tiny"
+    )
+    with world:
+        shot = snapshot.take(world, "front")
+    result = run(settings, shot)
+    assert not result.scene.found
+    assert result.scene.failure in (
+        PerceptionFailure.NO_OBJECT,
+        PerceptionFailure.NOTHING_IN_WORKSPACE,
+    )
+
+
+def test_objects_too_small_and_too_large(settings, base_shot) -> None:
+    p = settings.for_perception()
+    small = replace(p, params=replace(p.params, max_object_extent_m=0.05))
+    r = perceive(base_shot.frame, small, hand_shape_for(settings, base_shot.hand_positions_rad))
+    assert r.scene.failure == PerceptionFailure.OBJECT_TOO_LARGE
+    large = replace(p, params=replace(p.params, min_object_extent_m=0.2))
+    r = perceive(base_shot.frame, large, hand_shape_for(settings, base_shot.hand_positions_rad))
+    assert r.scene.failure == PerceptionFailure.OBJECT_TOO_SMALL
+
+
+def test_seed_pixels_off_the_object_or_the_image(settings, base_shot) -> None:
+    r = run(settings, base_shot, seed_pixel=(0, 0))
+    assert r.scene.failure == PerceptionFailure.SEED_NOT_ON_OBJECT
+    r = run(settings, base_shot, seed_pixel=(10_000, 3))
+    assert r.scene.failure == PerceptionFailure.BAD_INPUT

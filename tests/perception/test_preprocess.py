@@ -1,0 +1,138 @@
+"""Preprocessing and region growing on synthetic data with known answers."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from config import load_settings
+from drivers.types import CameraIntrinsics
+from perception import preprocess as pre
+from perception import segment
+from perception.hand_mask import HandShape, near_hand
+
+K = CameraIntrinsics(64, 48, 50.0, 50.0, 31.5, 23.5)
+
+
+def test_deprojection_inverts_projection() -> None:
+    depth = np.zeros((48, 64), np.float32)
+    depth[10:20, 30:40] = 0.5
+    pts, pix = pre.deproject(depth[5:25, 20:50], K, 5, 20)
+    assert len(pts) == 100
+    u = K.fx * pts[:, 0] / pts[:, 2] + K.cx
+    v = K.fy * pts[:, 1] / pts[:, 2] + K.cy
+    assert np.allclose(v * K.width + u, pix)
+
+
+def test_workspace_roi_contains_every_projected_point_of_the_box() -> None:
+    ws = load_settings(env={}).workspace
+    cam_T_hand = np.eye(4)
+    cam_T_hand[:3, 3] = [0.0, 0.0, 0.5]
+    k = CameraIntrinsics(640, 480, 400.0, 400.0, 319.5, 239.5)
+    roi = pre.workspace_roi(k, cam_T_hand, ws)
+    assert roi is not None
+    v0, v1, u0, u1 = roi
+    rng = np.random.default_rng(0)
+    p = rng.uniform(ws.crop_min_m, ws.crop_max_m, (2000, 3)) + [0, 0, 0.5]
+    u, v = k.fx * p[:, 0] / p[:, 2] + k.cx, k.fy * p[:, 1] / p[:, 2] + k.cy
+    inside = (u >= 0) & (u < 640) & (v >= 0) & (v < 480)
+    assert np.all((u[inside] >= u0) & (u[inside] < u1) & (v[inside] >= v0) & (v[inside] < v1))
+    # The workspace entirely behind the camera: nothing to see.
+    away = np.eye(4)
+    away[:3, 3] = [0.0, 0.0, -1.0]
+    assert pre.workspace_roi(k, away, ws) is None
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.integers(1, 400), st.floats(0.001, 0.02))
+def test_voxelize_keeps_every_pixel_once_and_averages(n: int, voxel: float) -> None:
+    rng = np.random.default_rng(n)
+    pts = rng.uniform(-0.05, 0.05, (n, 3))
+    pix = rng.permutation(10_000)[:n]
+    grid = pre.VoxelGrid.over(np.full(3, -0.05), np.full(3, 0.05), voxel)
+    vox = pre.voxelize(pts, pts + 1.0, rng.uniform(0, 1, (n, 3)), pix, grid)
+    assert sorted(vox.pixels.tolist()) == sorted(pix.tolist())
+    keys = np.clip(np.floor((pts + 0.05) / voxel).astype(int), 0, np.asarray(grid.dims) - 1)
+    assert len(vox) == len({tuple(k) for k in keys})
+    for i in range(len(vox)):
+        members = np.isin(pix, vox.pixels[vox.offsets[i] : vox.offsets[i + 1]])
+        assert np.allclose(vox.hand[i], pts[members].mean(axis=0))
+        assert np.allclose(vox.cam[i], pts[members].mean(axis=0) + 1.0)
+        assert np.all(keys[members] == vox.keys[i])
+    keep = rng.uniform(size=len(vox)) < 0.5
+    sub = vox.subset(keep)
+    assert len(sub) == keep.sum()
+    expected = [vox.pixels[vox.offsets[i] : vox.offsets[i + 1]] for i in np.flatnonzero(keep)]
+    assert sorted(sub.pixels.tolist()) == sorted(
+        np.concatenate([np.zeros(0, int), *expected]).tolist()
+    )
+
+
+def test_outlier_removal_drops_isolated_voxels() -> None:
+    # A 40 x 40 voxel sheet (a surface) and three stray voxels far from it.
+    sheet = np.array([[x, y, 10] for x in range(40) for y in range(40)])
+    stray = np.array([[5, 5, 30], [35, 2, 0], [20, 38, 25]])
+    keys = np.vstack([sheet, stray])
+    grid = pre.VoxelGrid((np.zeros(3)), 0.003, (41, 41, 41))
+    flat = grid.flat(keys)
+    vox = pre.VoxelCloud(
+        keys * 0.003,
+        keys * 0.003,
+        np.zeros((len(keys), 3)),
+        keys,
+        flat,
+        np.arange(len(keys)),
+        np.arange(len(keys) + 1),
+    )
+    keep = pre.outlier_mask(vox, 8, 2.0, 2)
+    assert not keep[-3:].any()
+    assert keep[:-3].mean() > 0.95  # the sheet's edges may go, never much of it
+
+
+def test_region_growing_separates_gaps_and_colours_not_shading() -> None:
+    a = np.array([[x, y, 0] for x in range(10) for y in range(10)])
+    b = a + [12, 0, 0]  # a 1-cell gap beyond radius 1: apart
+    c = a + [10, 0, 0]  # touching a, another colour: apart
+    d = a + [0, 10, 0]  # touching a, the same hue, darker: together
+    keys = np.vstack([a, b, c, d])
+    orange = np.array([0.85, 0.35, 0.2])
+    colour = np.vstack(
+        [
+            np.tile(orange, (100, 1)),
+            np.tile(orange, (100, 1)),
+            np.tile([0.2, 0.45, 0.85], (100, 1)),
+            np.tile(orange * 0.5, (100, 1)),
+        ]
+    )
+    labels = segment.grow_regions(keys, colour, 1, 0.06)
+    la, lb, lc, ld = labels[0], labels[100], labels[200], labels[300]
+    assert la == ld and len({la, lb, lc}) == 3
+
+
+def test_small_fragments_join_the_one_region_they_border() -> None:
+    keys = np.array([[x, y, 0] for x in range(10) for y in range(10)])
+    labels = np.zeros(100, dtype=np.int64)
+    labels[44] = 1  # a one-voxel highlight inside region 0
+    out = segment.absorb_fragments(labels, keys, 1, 5)
+    assert np.all(out == 0)
+
+
+def test_near_hand_matches_capsule_and_box_distances() -> None:
+    shape = HandShape(
+        np.array([[0.0, 0.0, 0.0]]),
+        np.array([[0.0, 0.0, 0.1]]),
+        np.array([0.01]),
+        np.eye(4)[None],
+        np.array([[0.02, 0.02, 0.005]]),
+    )
+    pts = np.array(
+        [
+            [0.0, 0.012, 0.05],
+            [0.0, 0.02, 0.05],
+            [0.0, 0.0, 0.112],
+            [0.018, 0.018, -0.004],
+            [0.03, 0.0, 0.0],
+        ]
+    )
+    assert near_hand(pts, shape, 0.003).tolist() == [True, False, True, True, False]
