@@ -284,6 +284,7 @@ def perceive(
         vox.keys, vox.colour, seed, radius_cells, p.region_colour_threshold, cluster
     )
     members = _absorb_fragments(members, cluster, vox.keys, radius_cells, p.min_object_points)
+    members = _merge_smooth_pieces(members, cluster, vox, radius_cells, p)
     rest = segment.components(vox.keys, radius_cells, allowed=~members)
     rest_sizes = np.bincount(rest[rest >= 0]) if np.any(rest >= 0) else np.zeros(0, int)
     obstacle_labels = [r for r in np.argsort(-rest_sizes) if rest_sizes[r] >= p.min_object_points]
@@ -398,7 +399,9 @@ def _object_model(
     R, t = hand_T_cam[:3, :3], hand_T_cam[:3, 3]
     cluster = _cluster(tvox, p.bvh_leaf_size)
     lap("bvh")
-    normals_cam = shape.estimate_normals(tvox.cam, p.normal_max_neighbours, np.zeros(3))
+    normals_cam = shape.estimate_normals(
+        tvox.cam, p.normal_max_neighbours, np.zeros(3), radius_m=p.normal_radius_m
+    )
     normals_hand = normals_cam @ R.T
     lap("normals")
     hull = shape.hull_volume(tvox.hand)
@@ -629,3 +632,57 @@ def _as_cylinder_if_round(box, points: np.ndarray, vertical: int):
     return replace(
         box, kind="cylinder", axes=cyl_axes, dims={"radius_m": r, "height_m": float(size[vertical])}
     )
+
+
+# Two pieces of one spatial cluster are one surface where their normals agree across the
+# border: a printed texture changes colour on a smooth surface; two touching objects meet at a
+# crease.
+SMOOTH_COS = float(np.cos(np.radians(25.0)))
+SMOOTH_SHARE = 0.7
+
+
+def _merge_smooth_pieces(
+    members: np.ndarray, cluster: np.ndarray, vox: pre.VoxelCloud, radius_cells: int, p
+) -> np.ndarray:
+    """Join to the target the pieces of its spatial cluster that the colour test split off but
+    that continue its surface smoothly (a multi-coloured object), as long as the whole stays
+    within the largest object size."""
+    idx = np.flatnonzero(cluster)
+    inside = members[idx]
+    if inside.all():
+        return members
+    keys = vox.keys[idx]
+    pieces = segment.components(keys, radius_cells, allowed=~inside)
+    normals = shape.estimate_normals(
+        vox.cam[idx], p.normal_max_neighbours, np.zeros(3), radius_m=p.normal_radius_m
+    )
+    index = pre.NeighbourIndex(keys, 1)
+    offs = segment.neighbour_offsets(1)
+    merged = inside.copy()
+    for _ in range(3):
+        rows = np.flatnonzero(merged)
+        nb = index.neighbours(offs, rows)
+        a = np.repeat(rows, nb.shape[1])
+        b = nb.ravel()
+        keep = b >= 0
+        a, b = a[keep], b[keep]
+        keep = ~merged[b]
+        a, b = a[keep], b[keep]
+        if len(a) == 0:
+            break
+        smooth = np.einsum("ij,ij->i", normals[a], normals[b]) >= SMOOTH_COS
+        changed = False
+        for piece in np.unique(pieces[b]):
+            at = pieces[b] == piece
+            if smooth[at].mean() < SMOOTH_SHARE:
+                continue
+            grown = merged | (pieces == piece)
+            if np.linalg.norm(np.ptp(vox.hand[idx[grown]], axis=0)) > p.max_object_extent_m:
+                continue
+            merged = grown
+            changed = True
+        if not changed:
+            break
+    out = members.copy()
+    out[idx] = merged
+    return out

@@ -130,26 +130,53 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from service.bench.stats import table
 
     settings = settings_of(args)
+    notes: list[str] = []
+    if args.target == "perception":
+        return _bench_perception(args, settings)
     if args.target == "model":
         from service.bench import model_bench
 
-        rows, notes, unit = model_bench.run(settings, args.n, args.seed), [], "us"
-    else:
+        rows, unit = model_bench.run(settings, args.n, args.seed), "us"
+    elif args.target == "sim":
         from service.bench import sim_bench
 
         rows, notes = sim_bench.run(settings, args.frames, args.n)
         unit = "ms"
+    else:
+        from service.bench import bvh_bench
+
+        rows, unit = bvh_bench.run([500, 3000, 20000], seed=args.seed), "ms"
+        notes = [f"{name}: {ratio:.2f}x" for name, ratio in bvh_bench.ratios(rows).items()]
     if args.json:
-        print(
-            json.dumps(
-                {"bench": args.target, "rows": [r.as_dict() for r in rows], "notes": notes},
-                indent=2,
-            )
-        )
+        out = {"bench": args.target, "rows": [r.as_dict() for r in rows], "notes": notes}
+        print(json.dumps(out, indent=2))
     else:
         print(table(rows, unit))
         for note in notes:
             print(note)
+    return 0
+
+
+def _bench_perception(args: argparse.Namespace, settings) -> int:
+    from service.bench import perception_bench as pb
+    from service.bench.stats import table
+
+    rows, cells = pb.run(settings, args.frames, extended=not args.paper_only)
+    total = next(r for r in rows if r.name == "total")
+    fps = 1e6 / total.median_us
+    if args.json:
+        out = {
+            "bench": "perception",
+            "stages": [r.as_dict() for r in rows],
+            "fps_median": fps,
+            "cells": [c.as_dict() for c in cells],
+        }
+        print(json.dumps(out, indent=2))
+    else:
+        print(table(rows, "ms"))
+        print(f"frames per second at the median total: {fps:.1f}")
+        print()
+        print(pb.cell_table(cells))
     return 0
 
 
@@ -265,9 +292,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "demo",
         help="what `make demo` runs",
-        description="Close the configured hand from open to a power grasp in the "
-        "kinematic model: print fingertip positions and the raw O7 position "
-        "frames per step, and save a picture of the hand.",
+        description="The kinematic model closing the hand (fingertip positions, raw O7 "
+        "frames, a picture), then the real-time simulator over zenoh: a camera frame and a "
+        "scripted grasp, lift and hold of the cylinder, judged by the simulator's truth.",
     )
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="folder for the picture")
     p.add_argument("--steps", type=int, default=6, help="steps from open to closed")

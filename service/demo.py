@@ -15,10 +15,8 @@
 from __future__ import annotations
 
 import json
-import signal
 import socket
 import subprocess
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -31,6 +29,7 @@ from drivers import wire
 from drivers.frame_dir import write_frame_dir
 from drivers.o7_units import CAN_ORDER, PositionMap
 from planning.hand_model import HandModel
+from service.sim_process import spawn_simulator, stop_process
 
 # Fraction of each actuated joint's range at the end of the kinematic closing motion.
 _CLOSED_FRACTION = np.array([0.85, 0.35, 0.9, 0.8, 0.8, 0.8, 0.8])
@@ -175,23 +174,7 @@ def sim_part(settings: GraspdSettings, out_dir: Path) -> bool:
     print(f"\nsimulated hardware over zenoh: starting `graspd sim run` -> {endpoint} (log: {log})")
     statuses: list[dict] = []
     with session(zs.session_config()) as z, log.open("w") as log_file:
-        proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "service.cli",
-                "sim",
-                "run",
-                "--connect",
-                endpoint,
-                "--object",
-                "cylinder",
-                "--camera",
-                "front",
-            ],
-            stdout=subprocess.DEVNULL,
-            stderr=log_file,
-        )
+        proc = spawn_simulator(endpoint, ("cylinder",), "front", subprocess.DEVNULL, log_file)
         status_sub = z.declare_subscriber(
             keys.sim_status, lambda s: statuses.append(json.loads(s.payload.to_bytes()))
         )
@@ -270,12 +253,7 @@ def sim_part(settings: GraspdSettings, out_dir: Path) -> bool:
             status_sub.undeclare()
             for device in (hand, camera, wrist):
                 device.close()
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=_WAIT_S)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+            stop_process(proc, _WAIT_S)
 
 
 def run(settings: GraspdSettings, out_dir: Path, steps: int) -> int:

@@ -103,7 +103,7 @@ def test_package_views_carry_only_their_settings() -> None:
         ("[zenoh]\nconnect = ['tcp/10.0.0.1:7447']\n", "zenoh.connect[0]", "loopback"),
         ("[zenoh]\nlisten = '127.0.0.1:7447'\n", "zenoh.listen", "zenoh locator"),
         ("[zenoh]\nkey_prefix = 'graspd/*'\n", "zenoh.key_prefix", "wildcards"),
-        ("[can]\ninterface = 'udp_multicast'\n", "can.interface", "must be one of"),
+        ("[can]\ninterface = 'kvaser'\n", "can.interface", "must be one of"),
         ("[can]\nbitrate = 5000000\n", "can.bitrate", "must be <= 1000000"),
         ("[hand]\nurdf_left = 'missing.urdf'\n", "hand.urdf_left", "no such URDF"),
         ("[hand]\nfingertip_radius_m = 'r'\n", "hand.fingertip_radius_m", "number"),

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -13,20 +11,7 @@ from PIL import Image
 
 from config import urdf_path
 from planning.hand_model import HandModel
-
-ENV = {k: v for k, v in os.environ.items() if not k.startswith("GRASPD_")}
-
-
-def run(bin_: Path, *args: str, cwd: Path | None = None, timeout: float = 120.0):
-    return subprocess.run(
-        [str(bin_), *args],
-        capture_output=True,
-        text=True,
-        env=ENV,
-        cwd=cwd,
-        timeout=timeout,
-        check=False,
-    )
+from tests.service.cli_helpers import run
 
 
 def test_help_lists_every_command(graspd_bin: Path) -> None:

@@ -3,22 +3,13 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
 
 from drivers.frame_dir import read_frame_dir
-
-ENV = {k: v for k, v in os.environ.items() if not k.startswith("GRASPD_")}
-
-
-def run(bin_: Path, *args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [str(bin_), *args], capture_output=True, text=True, env=ENV, timeout=300, check=False
-    )
+from tests.service.cli_helpers import run
 
 
 def test_perceive_prints_the_scene_model_and_saves_the_mask(

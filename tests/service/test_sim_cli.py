@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -12,14 +10,7 @@ from PIL import Image
 
 from drivers.frame_dir import read_frame_dir
 from drivers.recorded_camera import RecordedCamera
-
-ENV = {k: v for k, v in os.environ.items() if not k.startswith("GRASPD_")}
-
-
-def run(bin_: Path, *args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [str(bin_), *args], capture_output=True, text=True, env=ENV, timeout=300, check=False
-    )
+from tests.service.cli_helpers import run
 
 
 def test_snapshot_writes_a_frame_directory_and_prints_only_its_path(

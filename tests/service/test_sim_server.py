@@ -9,7 +9,6 @@ import signal
 import subprocess
 import time
 from collections.abc import Iterator
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,6 +16,7 @@ import pytest
 from config import load_settings
 from drivers import wire
 from service.remote_devices import RemoteCamera, RemoteHand, RemoteWrist
+from service.sim_process import spawn_simulator, stop_process
 from service.zenoh_io import session
 
 ENV = {k: v for k, v in os.environ.items() if not k.startswith("GRASPD_")}
@@ -42,35 +42,13 @@ def daemon_side(loopback_endpoint: str) -> Iterator[tuple[object, wire.DeviceKey
 
 
 @pytest.fixture
-def simulator(graspd_bin: Path, daemon_side) -> Iterator[subprocess.Popen[str]]:
+def simulator(daemon_side) -> Iterator[subprocess.Popen[str]]:
     _, _, endpoint = daemon_side
-    proc = subprocess.Popen(
-        [
-            str(graspd_bin),
-            "sim",
-            "run",
-            "--connect",
-            endpoint,
-            "--object",
-            "cylinder",
-            "--camera",
-            "front",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=ENV,
-    )
+    proc = spawn_simulator(endpoint, ("cylinder",), "front", env=ENV)
     try:
         yield proc
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=TIMEOUT_S)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        stop_process(proc, TIMEOUT_S)
 
 
 def test_remote_devices_drive_the_realtime_simulator(daemon_side, simulator) -> None:
