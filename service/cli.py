@@ -142,11 +142,24 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
         rows, notes = sim_bench.run(settings, args.frames, args.n)
         unit = "ms"
-    else:
+    elif args.target == "bvh":
         from service.bench import bvh_bench
 
         rows, unit = bvh_bench.run([500, 3000, 20000], seed=args.seed), "ms"
         notes = [f"{name}: {ratio:.2f}x" for name, ratio in bvh_bench.ratios(rows).items()]
+    elif args.target == "ik":
+        from service.bench import ik_bench
+
+        rows, unit = ik_bench.run(settings, min(args.n, 2000), args.seed), "us"
+    elif args.target == "rrt":
+        from service.bench import rrt_bench
+
+        rows, unit = rrt_bench.run(args.seed), "ms"
+        notes = [f"{name}: {value:.3f}" for name, value in rrt_bench.excess(rows).items()]
+    else:
+        from service.bench import trajectory_bench
+
+        rows, unit = trajectory_bench.run(settings, min(args.n, 5000), args.seed), "us"
     if args.json:
         out = {"bench": args.target, "rows": [r.as_dict() for r in rows], "notes": notes}
         print(json.dumps(out, indent=2))
@@ -255,11 +268,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "target",
-        choices=["model", "sim", "perception", "bvh"],
+        choices=["model", "sim", "perception", "bvh", "ik", "rrt", "trajectory"],
         help="model: FK and Jacobian call times; sim: render time per frame (EGL "
         "and tiny, each camera) and lock-step physics step time; perception: the pipeline "
         "on simulated frames, per stage, scored against ground truth; bvh: BVH queries "
-        "against scipy's cKDTree",
+        "against scipy's cKDTree; ik: DLS IK per finger; rrt: the project's RRT* (time to "
+        "first solution, cost at budgets); trajectory: Ruckig segments and the online tracker",
     )
     p.add_argument(
         "--n",

@@ -169,8 +169,9 @@ def test_round_trip_is_exact(tmp_path: Path, drawn: tuple[RGBDFrame, np.ndarray,
 def test_quantisation_error_is_at_most_half_a_unit(depth: np.ndarray, scale: float) -> None:
     depth = depth * (scale / 0.001)  # keep within 16 bits for every scale
     back = (quantise_depth(depth, scale).astype(np.float64) * scale).astype(np.float32)
-    # Half a unit, plus the one float32 rounding of the result.
-    tolerance = scale / 2 + np.spacing(np.abs(back))
+    # Half a unit (a depth on a tie rounds either way, and depth * factor itself carries a
+    # float64 rounding, hence the relative 1e-9), plus the one float32 rounding of the result.
+    tolerance = scale / 2 * (1 + 1e-9) + np.spacing(np.abs(back))
     assert np.all(np.abs(back.astype(np.float64) - depth) <= tolerance)
 
 
