@@ -405,7 +405,7 @@ def _object_model(
     normals_hand = normals_cam @ R.T
     lap("normals")
     hull = shape.hull_volume(tvox.hand)
-    eta = shape.eta_empty(tvox.hand, cluster.aabb_hand)
+    eta = shape.eta_empty(tvox.hand, cluster.aabb_hand, hull_volume_m3=hull)
     _, axes_hand, _ = shape.principal_axes(tvox.hand)
     up_hand = None if plane is None else R @ plane.normal
     view_hand = t  # the camera's origin in the hand frame

@@ -5,12 +5,13 @@ centres estimate the FULL object's centre from a one-sided RGB-D view.
 Pure geometry (numpy, scipy): arrays in, `Primitive`s out, no I/O. Lengths are metres.
 
 What one-sided data can give. An RGB-D camera sees at most the half of a convex object that
-faces it. A sphere's or a cylinder's centre is still determined by the visible arc (the surface
-is analytic, the fit extrapolates it). A box's centre is determined along every axis on which
+faces it. A sphere's centre, and a cylinder's axis, are still determined by the visible arc
+(the surface is analytic and the fit extrapolates it); a cylinder's centre along its axis
+needs both ends in view (a cap or a rim). A box's centre is determined along every axis on which
 some visible face is *parallel* to that axis (the face spans the box's full size there), that is,
 whenever two or three faces are seen; when exactly one face is seen, the box's depth behind it
 is not in the data at all (see `fit_box`). Sizes measured from the extreme points of a noisy
-cloud grow by roughly 2-3 noise sigmas per open end; ends seen as a face (a cylinder's cap, a
+cloud grow by roughly 2-4 noise sigmas per open end; ends seen as a face (a cylinder's cap, a
 box's face) are located by a fit to that face's points instead, which is unbiased.
 """
 
@@ -30,7 +31,21 @@ _State = TypeVar("_State")
 
 
 class FitError(ValueError):
-    """A primitive cannot be fitted to these points (too few, degenerate, non-finite)."""
+    """A primitive cannot be fitted to these points: too few of them, or no candidate fits."""
+
+
+@dataclass(frozen=True)
+class _CylinderConfig:
+    """fit_cylinder's tolerances, as its keyword arguments describe them."""
+
+    band: float = 0.005
+    sigmas: float = 3.0
+    min_inlier: float = 0.0005
+    min_face: int = 8
+    iterations: int = 20
+
+
+_CYLINDER_DEFAULTS = _CylinderConfig()
 
 
 # --------------------------------------------------------------------------------------------
@@ -43,9 +58,9 @@ def hull_volume(points: np.ndarray, max_points: int | None = None) -> float:
     Fewer than 4 points, coplanar or collinear sets (Qhull cannot build an initial simplex)
     give 0.0 rather than raising: a flat patch of an object has no hull volume.
 
-    Qhull's cost grows with the number of hull vertices, and every point of a convex object's
-    visible surface is one, so large clouds cost about 2 us a point. `max_points` (None: use
-    all) takes every k-th point first: a faster hull that slightly underestimates the volume.
+    Qhull's cost grows with the number of hull vertices: on a clean convex surface nearly
+    every point is one (some 2 us each), under noise far fewer. `max_points` (None: use all)
+    takes every k-th point first: a faster hull that slightly underestimates the volume.
     """
     p = _as_points(points)
     if max_points is not None and len(p) > max_points:
@@ -89,7 +104,7 @@ def principal_axes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     largest component may therefore be negative). Axes of equal variance (a sphere, a cube)
     are any orthonormal basis of their eigenspace: only the variances mean anything there.
     """
-    p = _as_points(points)
+    p = _as_points(points, minimum=1)
     centroid = p.mean(axis=0)
     q = p - centroid
     variances, vectors = np.linalg.eigh(q.T @ q / len(p))
@@ -182,25 +197,26 @@ def fit_cylinder(
     axis_hint: np.ndarray | None = None,
     *,
     refine_axis: bool = False,
-    end_band_m: float = 0.005,
-    inlier_sigmas: float = 3.0,
-    min_inlier_m: float = 0.0005,
-    min_face_points: int = 8,
+    end_band_m: float = _CYLINDER_DEFAULTS.band,
+    inlier_sigmas: float = _CYLINDER_DEFAULTS.sigmas,
+    min_inlier_m: float = _CYLINDER_DEFAULTS.min_inlier,
+    min_face_points: int = _CYLINDER_DEFAULTS.min_face,
     max_radius_m: float = 1.0,
     normal_neighbours: int = 10,
-    iterations: int = 20,
+    iterations: int = _CYLINDER_DEFAULTS.iterations,
 ) -> Primitive:
     """A finite cylinder fitted to a possibly one-sided view (a visible arc of ~90-180 deg,
     with or without a cap).
 
     Axis: `axis_hint` when given (for an upright object, the support plane's normal), kept
     fixed unless `refine_axis`. Without a hint the axis is searched: candidates are the
-    least-scatter direction of normals on a subsample (side normals are orthogonal to the
-    axis), the normals' mode (a visible cap's normals all agree) and the principal axes, each
-    refined on the normals; fixed-axis fits on a subsample rank them and the best is refined
-    with the axis free on all the points. Candidates whose radius exceeds `max_radius_m` are
-    passed over: a flat patch (a cap seen head-on) fits a huge cylinder lying in its plane
-    almost perfectly. A view along the axis that shows only the cap has no axis in it.
+    normal of the plane through a visible cap (the normals' mode, from `normal_neighbours`
+    neighbourhoods on a subsample), the least-scatter direction of the normals (side normals
+    are orthogonal to the axis) and the principal axes; quick free-axis fits on a subsample
+    rank them and the best is refined on all the points. Candidates whose radius exceeds
+    `max_radius_m` are passed over: a flat patch (a cap seen head-on) fits a huge cylinder
+    lying in its plane almost perfectly. A view along the axis that shows only the cap has
+    no axis in it.
 
     Side: a circle in the plane orthogonal to the axis. The algebraic (Kasa) fit starts it,
     on the points away from both ends (within `end_band_m` of an end lies a visible cap,
@@ -212,7 +228,7 @@ def fit_cylinder(
 
     Ends: a cap is seen when at least `min_face_points` points near that end lie inside the
     circle; that end is then the cap's fitted plane (unbiased under noise). An end seen only
-    as a rim is the extreme side point (exact on clean data, 2-3 sigma long with noise). The
+    as a rim is the extreme side point (exact on clean data, 2-4 sigma long with noise). The
     height is the distance between the ends and the centre is the axis point at mid-height.
     A part hidden by the table or by another object is not in the data: the height then
     comes out short and the centre moves toward the visible part.
@@ -230,16 +246,10 @@ def fit_cylinder(
             raise FitError("too few side points to fit a cylinder around this axis")
         return _cylinder_primitive(p, result, sense=hint)
 
-    # Fixed-axis fits on a subsample rank the candidate axes cheaply; the best is refined with
-    # the axis free on all points (and the next if that fails).
-    sub = p[_subsample(len(p), _DIRECTION_SAMPLES)]
-    screen = replace(cfg, iterations=_SCREEN_ITERATIONS)
-    trials: list[tuple[float, np.ndarray]] = []
-    for a in _cylinder_axis_candidates(p, normal_neighbours):
-        trial = _fit_cylinder_on_axis(sub, a, False, screen)
-        if trial is not None and trial.radius <= max_radius_m:
-            trials.append((_cylinder_primitive(sub, trial).rms_m, a))
-    for _, a in sorted(trials, key=lambda tr: tr[0]):
+    # Quick fits on a subsample rank the candidate axes; the best is refined on all points
+    # (and the next if that fails).
+    candidates = _cylinder_axis_candidates(p, normal_neighbours)
+    for _, a in _screen_cylinder_axes(p, candidates, cfg, max_radius_m):
         final = _fit_cylinder_on_axis(p, a, True, cfg)
         if final is not None and final.radius <= max_radius_m:
             return _cylinder_primitive(p, final)
@@ -254,26 +264,28 @@ def fit_box(
     thin_m: float = 0.006,
     min_face_points: int = 8,
     area_slack: float = 0.15,
-    normal_neighbours: int = 12,
+    normal_neighbours: int = 24,
 ) -> Primitive:
     """An oriented box fitted to a possibly one-sided view (1-3 visible faces).
 
     Orientation: one axis is "up": `up_hint` when given (a box stands on a face, so the
     support's normal is one of its axes), else the dominant normal direction (the normal of
-    the largest visible face, from normals on a subsample). The points are projected onto
+    the largest visible face, from `normal_neighbours`-point normals on a subsample: enough
+    neighbours to average 1 mm noise on a small face). The points are projected onto
     the plane orthogonal to up and the footprint's minimum-area bounding rectangle is found
     by rotating calipers over its 2-D convex hull. Two visible side faces project to an L
     whose hull is a right triangle, and a right triangle has the same least rectangle flush
     with its legs as with its hypotenuse, so every rectangle within `area_slack` of the least
-    area is ranked by the RMS distance of the points to its box. The best orientation is then
+    area is ranked by the RMS distance of the points to its box (the least area wins among
+    near-equal RMS, as on a single face every rectangle's box fits). The best is then
     refined on the visible faces' points (Gauss-Newton on the rotation; about up only when
     up is the hint). A single visible face does not fix its own spin: there the footprint's
-    rectangle alone decides, to a degree or so under noise.
+    rectangle alone decides (to a few degrees under 1 mm noise).
 
     Extents: along each axis, an end where a face is seen (at least `min_face_points` points
     within `end_band_m` of the end, spread across the face's interior rather than along its
     edges) is the median of that face's points; an end seen only as the edge of another face
-    is the extreme point. Both are exact on clean data; under noise an edge end is 2-3 sigma
+    is the extreme point. Both are exact on clean data; under noise an edge end is 2-4 sigma
     long.
 
     One visible face: when the points along an axis span less than `thin_m` (robust 1-99 %
@@ -308,24 +320,31 @@ def fit_best(
     min_size_m: float = 0.005,
     max_size_m: float = 0.25,
     behind_tolerance_m: float = 0.002,
+    min_arc_deg: float = 60.0,
     retry_without_hint: bool = True,
 ) -> Primitive:
     """The primitive that explains the points best, or kind "none".
 
-    Fits a sphere, a cylinder with its axis along `up_hint` and a box standing on `up_hint`
-    (objects stand on the support). If none of these is plausible and `retry_without_hint`,
-    the cylinder and the box are fitted again with axes from the data (a can lying on its
-    side, a box leaning on something); that search costs several times the hinted fits.
+    Fits a sphere, a cylinder with its axis along `up_hint`, a box standing on `up_hint`
+    (objects stand on the support) and a cylinder lying on the support, its axis along one of
+    that box's horizontal axes (screened on a subsample first, so it costs little when it
+    does not fit; its refined axis must stay level within 5 deg). If none of these is
+    plausible and `retry_without_hint`, the cylinder and the box are fitted again with axes
+    from the data (a box leaning on something, a tilted can); that search costs several
+    times the hinted fits.
     A fit is plausible when:
     - its RMS residual is at most `max_rms_m`;
-    - its sizes lie in [`min_size_m`, `max_size_m`] (diameter, height, observed box sides):
-      this rejects the huge sphere or cylinder that fits a flat face;
+    - its sizes lie in [`min_size_m`, `max_size_m`] (diameter, height, observed box sides),
+      and a sphere or cylinder shows at least `min_arc_deg` of its circumference (a camera
+      sees well over 120 deg of a grasp-sized one): together these reject the large sphere
+      or cylinder whose sliver of surface fits a flat face;
     - with a `view_point`, its centre is not in front of the visible points (by more than
       `behind_tolerance_m` along the line of sight to their centroid): a convex object's
       centre lies behind the surface the camera sees, and a fit to a concave surface does not.
-    Among plausible fits the simplest (sphere, then cylinder, then box: 4, 7 and 9 parameters)
-    whose RMS is within `prefer_simpler_m` of the least RMS wins: more parameters must buy a
-    clearly better fit. With none plausible the result is kind "none": centre = the points'
+    Each fit uses its own function's default tolerances. Among plausible fits the simplest
+    (sphere, then cylinder, then box: 4, 7 and 9 parameters) whose RMS is within
+    `prefer_simpler_m` of the least RMS wins: more parameters must buy a clearly better fit.
+    With none plausible the result is kind "none": centre = the points'
     AABB centre, axes = their principal axes, no dims, and `rms_m` = the least RMS any fit
     reached (inf when none could be fitted at all).
     """
@@ -342,6 +361,7 @@ def fit_best(
         return (
             f.rms_m <= max_rms_m
             and _sizes_plausible(f, min_size_m, max_size_m)
+            and _arc_deg(f, p) >= min_arc_deg
             and (view is None or _behind_surface(f, p, view, behind_tolerance_m))
         )
 
@@ -351,6 +371,11 @@ def fit_best(
         lambda: fit_box(p, up_hint),
     ]
     fits = [f for f in map(attempt, makers) if f is not None]
+    box = next((f for f in fits if f.kind == "box"), None)
+    if up_hint is not None and box is not None and len(p) >= 5:
+        lying = _lying_cylinder(p, box, max_rms_m)
+        if lying is not None:
+            fits.append(lying)
     good = [f for f in fits if plausible(f)]
     if not good and up_hint is not None and retry_without_hint:
         retries = [f for f in map(attempt, [lambda: fit_cylinder(p), lambda: fit_box(p)]) if f]
@@ -529,6 +554,8 @@ def _rms(res: np.ndarray) -> float:
 # Solver steps per round when screening candidate axes on a subsample: enough to tell the
 # right axis; the winner is then refined in full.
 _SCREEN_ITERATIONS = 5
+# Split-and-solve rounds when refining a rough axis on the normals (it settles in two or
+# three).
 _AXIS_FROM_NORMALS_ROUNDS = 5
 # Candidate axes closer than this (cosine of ~15 deg) converge to the same fit: try one.
 _SAME_AXIS_COS = 0.966
@@ -556,15 +583,6 @@ def _subset_normals(p: np.ndarray, neighbours: int) -> tuple[np.ndarray, np.ndar
 # Cylinder internals
 
 
-@dataclass(frozen=True)
-class _CylinderConfig:
-    band: float
-    sigmas: float
-    min_inlier: float
-    min_face: int
-    iterations: int
-
-
 # The robust rounds (fit, reclassify side / cap / outlier points, refit) stop when fewer than
 # this fraction of the points change class, or after this many rounds.
 _SETTLED_FRACTION = 0.01
@@ -584,19 +602,23 @@ class _Cyl:
 
 
 def _cylinder_axis_candidates(p: np.ndarray, neighbours: int) -> list[np.ndarray]:
-    """Candidate axes, each refined on the normals, near-duplicates dropped. The starts: the
-    least-scatter direction of the normals (side normals are orthogonal to the axis), the
-    normals' mode (a visible cap's normals all agree), the principal axes."""
+    """Candidate axes, near-duplicates dropped: the normals' mode, refined by a plane fit to
+    the points carrying it (a visible cap's normals all agree, and the plane through its
+    points is accurate to a fraction of a degree); the least-scatter direction of the normals
+    (side normals are orthogonal to the axis) and the principal axes, each refined on the
+    normals (rough starts: a few degrees off, as noisy normals leave them)."""
     _, pca, _ = principal_axes(p)
-    starts = [pca[:, i] for i in range(3)]
-    normals = np.empty((0, 3))
+    rough = [pca[:, i] for i in range(3)]
+    found: list[np.ndarray] = []
     if len(p) >= 10:
         idx, normals = _subset_normals(p, neighbours)
-        scatter = np.linalg.eigh(normals.T @ normals)[1]
-        starts = [scatter[:, 0], _dominant_normal(p, idx, normals), *starts]
+        rough.insert(0, np.linalg.eigh(normals.T @ normals)[1][:, 0])
+        found.append(_dominant_normal(p, idx, normals))
+        found += [_axis_from_normals(a, normals) for a in rough]
+    else:
+        found = rough
     out: list[np.ndarray] = []
-    for a in starts:
-        a = _axis_from_normals(a, normals) if len(normals) else a
+    for a in found:
         if all(abs(a @ b) < _SAME_AXIS_COS for b in out):
             out.append(_unit(a))
     return out
@@ -616,6 +638,32 @@ def _axis_from_normals(a: np.ndarray, normals: np.ndarray) -> np.ndarray:
             return new
         a = new
     return a
+
+
+def _screen_cylinder_axes(
+    p: np.ndarray,
+    axes: list[np.ndarray],
+    cfg: _CylinderConfig,
+    max_radius_m: float = np.inf,
+    free_axis: bool = True,
+) -> list[tuple[float, np.ndarray]]:
+    """(RMS, axis) of a quick fit on a subsample from each start axis, best first. Free axes
+    for rough starts: a start a few degrees off ranks below wrong axes in a fixed-axis fit,
+    yet converges to the right one. Fixed axes for starts known to be close: then only the
+    trimmed algebraic circle, spanning the points along the axis (cheap, and enough to tell
+    a cylinder from a surface that is none)."""
+    sub = p[_subsample(len(p), _DIRECTION_SAMPLES)]
+    screen = replace(cfg, iterations=_SCREEN_ITERATIONS)
+    trials = []
+    for a in axes:
+        if free_axis:
+            trial = _fit_cylinder_on_axis(sub, a, True, screen)
+        else:
+            quick = _trimmed_circle(sub, a, _away_from_ends(sub, a, cfg.band), screen)
+            trial = None if quick is None else quick[0]
+        if trial is not None and trial.radius <= max_radius_m:
+            trials.append((_cylinder_primitive(sub, trial).rms_m, trial.axis))
+    return sorted(trials, key=lambda tr: tr[0])
 
 
 def _reject(d: np.ndarray, a: np.ndarray) -> np.ndarray:
@@ -706,20 +754,20 @@ def _refine_cylinder(
     return out
 
 
-def _fit_cylinder_on_axis(
-    p: np.ndarray, axis: np.ndarray, free_axis: bool, cfg: _CylinderConfig
-) -> _Cyl | None:
-    """The cylinder about (or, if free_axis, starting from) this axis, or None if the points
-    leave too little side to fit a circle. See `fit_cylinder` for the rules."""
+def _away_from_ends(p: np.ndarray, a: np.ndarray, band: float) -> np.ndarray:
+    """The points farther than `band` from both ends along a: a visible cap lies within the
+    band of its end, and so do its points' noisy copies. All points for an object too short
+    to leave any."""
+    t = p @ a
+    keep = (t > t.min() + band) & (t < t.max() - band)
+    return keep if keep.sum() >= 5 else np.ones(len(p), dtype=bool)
 
-    def away_from_ends(a: np.ndarray) -> np.ndarray:
-        # A visible cap lies within the band of an end; so do its points' noisy copies.
-        t = p @ a
-        keep = (t > t.min() + cfg.band) & (t < t.max() - cfg.band)
-        # A short object: the band would leave nothing, so use every point.
-        return keep if keep.sum() >= 5 else np.ones(len(p), dtype=bool)
 
-    side = away_from_ends(axis)
+def _trimmed_circle(
+    p: np.ndarray, axis: np.ndarray, side: np.ndarray, cfg: _CylinderConfig
+) -> tuple[_Cyl, np.ndarray] | None:
+    """The algebraic circle about this axis through the `side` points, trimmed of outliers,
+    as a cylinder spanning all the points along the axis; and the kept side points."""
     circle = _kasa_circle(p[side], axis)
     # The algebraic fit weighs a point by its squared power rho^2 - r^2, so the few cap points
     # that leak past the band (noise) pull it far inward: trim them before refining.
@@ -737,16 +785,31 @@ def _fit_cylinder_on_axis(
     if circle is None:
         return None
     t = (p - circle[0]) @ axis
-    cyl = _Cyl(axis, circle[0], circle[1], float(t.min()), float(t.max()))
+    return _Cyl(axis, circle[0], circle[1], float(t.min()), float(t.max())), side
+
+
+def _fit_cylinder_on_axis(
+    p: np.ndarray, axis: np.ndarray, free_axis: bool, cfg: _CylinderConfig
+) -> _Cyl | None:
+    """The cylinder about (or, if free_axis, starting from) this axis, or None if the points
+    leave too little side to fit a circle. See `fit_cylinder` for the rules."""
+    side = _away_from_ends(p, axis, cfg.band)
+    start = _trimmed_circle(p, axis, side, cfg)
+    if start is None:
+        return None
+    cyl, side = start
     top = bottom = np.zeros(len(p), dtype=bool)
-    for _ in range(_ROBUST_ROUNDS):
-        cyl = _refine_cylinder(p[side], p[top], p[bottom], cyl, free_axis, cfg.iterations)
+    for round_ in range(_ROBUST_ROUNDS + 2):
+        # The first round keeps the axis: until the caps are told apart, a short arc alone
+        # lets a free axis wander, and the caps' points are then misclassified.
+        free = free_axis and round_ > 0
+        cyl = _refine_cylinder(p[side], p[top], p[bottom], cyl, free, cfg.iterations)
         t, rho = _radial(p, cyl)
         res = rho - cyl.radius
         sigma = 1.4826 * float(np.median(np.abs(res[side])))
         threshold = max(cfg.sigmas * sigma, cfg.min_inlier)
         on_side = np.abs(res) <= threshold
-        new_side = on_side & away_from_ends(cyl.axis)
+        new_side = on_side & _away_from_ends(p, cyl.axis, cfg.band)
         if new_side.sum() < 5:
             return None
         # The rims: every point on the side counts here, the end bands included.
@@ -762,14 +825,15 @@ def _fit_cylinder_on_axis(
             + np.count_nonzero(new_bottom != bottom)
         )
         side, top, bottom = new_side, new_top, new_bottom
-        if changed <= _SETTLED_FRACTION * len(p):
+        if changed <= _SETTLED_FRACTION * len(p) and free == free_axis:
             break
-    # A cap's end is the fitted plane (the least-squares mean of its points); an end seen only
-    # as a rim is the extreme side point.
+    # A cap's end is its plane across the axis, the least-squares (mean) position of its
+    # points, from the final classification; an end seen only as a rim is the extreme side
+    # point.
     return replace(
         cyl,
-        lo=cyl.lo if bottom.any() else lo_rim,
-        hi=cyl.hi if top.any() else hi_rim,
+        lo=float(t[bottom].mean()) if bottom.any() else lo_rim,
+        hi=float(t[top].mean()) if top.any() else hi_rim,
     )
 
 
@@ -819,11 +883,17 @@ _PLANE_AGREES_COS = math.cos(math.radians(20.0))
 # many candidates are ranked.
 _SAME_DIRECTION_COS = math.cos(math.radians(1.0))
 _MAX_RECTANGLES = 8
+_DIRECTION_BIN_RAD = math.radians(0.25)  # hull edges this close in angle are one direction
+# Box orientations whose RMS differ by less than this fraction plus this length fit alike.
+_RMS_TIE = 0.05
+_RMS_TIE_M = 1e-4
 # Of the points within the band of an end, at least this share must lie in the face's
 # interior for the end to be a face (the rest: edges of the neighbouring faces).
 _FACE_INTERIOR_SHARE = 0.2
-# Face assignment and rotation steps for a box: the first step does nearly all the work.
-_BOX_REFINE_ROUNDS = 3
+# Face assignment and rotation steps for a box: from a start a few degrees off the first
+# step does nearly all the work; from a rough one (noisy normals on small faces, tens of
+# degrees off) the faces' points sort themselves out over several.
+_BOX_REFINE_ROUNDS = 6
 _BOX_SETTLED_RAD = 1e-4  # a smaller rotation step moves a 0.1 m face by under 0.01 mm
 
 
@@ -853,22 +923,21 @@ def _rectangle_directions(q: np.ndarray, slack: float) -> list[np.ndarray]:
         centred = q - q.mean(axis=0)
         return [np.linalg.eigh(centred.T @ centred)[1][:, 1]]
     edges = np.roll(hull, -1, axis=0) - hull
-    lengths = np.linalg.norm(edges, axis=1)
-    dirs = edges[lengths > 0] / lengths[lengths > 0, None]
+    # A rectangle flush with an edge is flush with its normal too: directions count modulo
+    # 90 deg. One edge per bin of that angle: a round footprint's hull has hundreds of edges.
+    angle = np.mod(np.arctan2(edges[:, 1], edges[:, 0]), np.pi / 2.0)
+    _, first = np.unique(np.round(angle / _DIRECTION_BIN_RAD), return_index=True)
+    angle = angle[first]
+    dirs = np.column_stack([np.cos(angle), np.sin(angle)])
     perp = np.column_stack([-dirs[:, 1], dirs[:, 0]])
-    along = hull @ dirs.T
-    across = hull @ perp.T
-    area = np.ptp(along, axis=0) * np.ptp(across, axis=0)
+    area = np.ptp(hull @ dirs.T, axis=0) * np.ptp(hull @ perp.T, axis=0)
     order = np.argsort(area)
     chosen: list[np.ndarray] = []
     for i in order:
         if area[i] > area[order[0]] * (1.0 + slack) + 1e-18:
             break
-        # Fold directions modulo 90 deg: a rectangle flush with d is flush with d's normal.
-        d = dirs[i] if abs(dirs[i][0]) >= abs(dirs[i][1]) else perp[i]
-        d = d if d[0] >= 0.0 else -d
-        if all(abs(d @ e) < _SAME_DIRECTION_COS for e in chosen):
-            chosen.append(d)
+        if all(abs(dirs[i] @ e) < _SAME_DIRECTION_COS for e in chosen):
+            chosen.append(dirs[i])
         if len(chosen) >= _MAX_RECTANGLES:
             break
     return chosen
@@ -893,15 +962,15 @@ def _box_faces(local: np.ndarray, cfg: _BoxConfig) -> _BoxFaces:
     out_lo, out_hi = lo.copy(), hi.copy()
     face_lo, face_hi = np.zeros(3, dtype=bool), np.zeros(3, dtype=bool)
     observed = np.ones(3)
+    q01, q99 = np.quantile(local, [0.01, 0.99], axis=0)
     for k in range(3):
         s = local[:, k]
-        q01, q99 = np.quantile(s, [0.01, 0.99])
-        if q99 - q01 < cfg.thin:
+        if q99[k] - q01[k] < cfg.thin:
             out_lo[k] = out_hi[k] = float(np.median(s))
             observed[k] = 0.0
             continue
-        margin = 2.0 * cfg.band
-        interior = _within(local, k, lo + margin, hi - margin)
+        # The neighbouring faces' points lie within the band of the extremes.
+        interior = _within(local, k, lo + cfg.band, hi - cfg.band)
         for is_hi, slab in ((False, s < lo[k] + cfg.band), (True, s > hi[k] - cfg.band)):
             face = slab & interior
             # A face fills its slab's interior; the edges of faces orthogonal to it only
@@ -1006,15 +1075,16 @@ def _fit_box_with_up(
     u, w = _perp_basis(up)
     q = pc @ np.column_stack([u, w])
     sub = pc[_subsample(len(pc), _DIRECTION_SAMPLES)]  # ranking needs no more
-    best: tuple[float, np.ndarray] | None = None
-    for d in _rectangle_directions(q, cfg.area_slack):
+    ranked = []
+    for d in _rectangle_directions(q, cfg.area_slack):  # least area first
         e1 = d[0] * u + d[1] * w
         axes = np.column_stack([e1, _cross(up, e1), up])
-        rms = _quick_box_rms(sub, axes)
-        if best is None or rms < best[0]:
-            best = (rms, axes)
-    assert best is not None
-    axes = _refine_box_axes(pc, best[1], up if up_is_known else None, cfg)
+        ranked.append((_quick_box_rms(sub, axes), axes))
+    # The least RMS, or the least area among RMS ties: on a single face every rectangle's
+    # box fits as well, and only the footprint's area tells the face's own orientation.
+    least = min(rms for rms, _ in ranked)
+    axes = next(a for rms, a in ranked if rms <= least * (1.0 + _RMS_TIE) + _RMS_TIE_M)
+    axes = _refine_box_axes(pc, axes, up if up_is_known else None, cfg)
     # The same cloud gives the same frame: column 0's largest component positive.
     e1, e3 = _positive_largest(axes[:, 0]), axes[:, 2]
     return _box_primitive(p, np.column_stack([e1, _cross(e3, e1), e3]), cfg)
@@ -1022,6 +1092,28 @@ def _fit_box_with_up(
 
 # --------------------------------------------------------------------------------------------
 # fit_best's plausibility rules
+
+# A cylinder lying on the support has its axis level to within this angle (sine).
+_LYING_TILT_SIN = math.sin(math.radians(5.0))
+
+
+def _lying_cylinder(p: np.ndarray, box: Primitive, max_rms_m: float) -> Primitive | None:
+    """A cylinder lying on the support, its axis along one of the horizontal axes of the box
+    standing there (the footprint of a lying cylinder is a rectangle along its axis). The
+    horizontal axes are screened on a subsample; the full fit, axis free, only runs when the
+    screen fits within max_rms_m: a curved side that a box fits within the tolerance (a thin
+    can) is then still told apart."""
+    level = [box.axes[:, 0], box.axes[:, 1]]  # a lying can's footprint is along its axis
+    trials = _screen_cylinder_axes(p, level, _CYLINDER_DEFAULTS, free_axis=False)
+    if not trials or trials[0][0] > max_rms_m:
+        return None
+    try:
+        fit = fit_cylinder(p, trials[0][1], refine_axis=True)
+    except FitError:
+        return None
+    # Lying on the support means a level axis; a free axis that tilts away is fitting some
+    # other curved surface (a cone's flank, say).
+    return fit if abs(fit.axes[:, 2] @ box.axes[:, 2]) <= _LYING_TILT_SIN else None
 
 
 def _sizes_plausible(f: Primitive, lo: float, hi: float) -> bool:
@@ -1033,6 +1125,31 @@ def _sizes_plausible(f: Primitive, lo: float, hi: float) -> bool:
     else:
         sizes = list(dims["size_m"][dims["size_observed"] > 0.0])
     return all(lo <= s <= hi for s in sizes)
+
+
+def _arc_deg(f: Primitive, p: np.ndarray) -> float:
+    """The angle of a sphere's or cylinder's surface the points cover: the cylinder's arc
+    around its axis (points off the axis by over half the radius: a cap's middle has no
+    angle), the sphere's cap (twice the widest angle from the mean direction). 360 for other
+    kinds."""
+    d = p - f.centre
+    if f.kind == "cylinder":
+        local = d @ f.axes[:, :2]
+        radius = float(np.asarray(f.dims["radius_m"]))
+        far = np.hypot(local[:, 0], local[:, 1]) > 0.5 * radius
+        if far.sum() < 2:
+            return 0.0
+        angle = np.sort(np.arctan2(local[far, 1], local[far, 0]))
+        gaps = np.diff(np.concatenate([angle, angle[:1] + 2.0 * np.pi]))
+        return math.degrees(2.0 * np.pi - float(gaps.max()))
+    if f.kind == "sphere":
+        u = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+        mean = u.mean(axis=0)
+        if not np.linalg.norm(mean) > 1e-9:
+            return 360.0
+        cos = np.clip(u @ (mean / np.linalg.norm(mean)), -1.0, 1.0)
+        return math.degrees(2.0 * float(np.arccos(cos.min())))
+    return 360.0
 
 
 def _behind_surface(f: Primitive, p: np.ndarray, view: np.ndarray, tol: float) -> bool:

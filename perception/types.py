@@ -107,11 +107,12 @@ class Primitive:
     rms_m: float  # RMS distance of the points to the fitted surface
 
     def as_dict(self) -> dict[str, object]:
-        return {
-            "kind": self.kind,
-            **{k: (list(v) if isinstance(v, tuple) else v) for k, v in self.dims.items()},
-            "rms_m": self.rms_m,
+        """JSON-ready: arrays as lists, a non-finite residual (nothing fitted) as None."""
+        dims = {
+            k: (np.asarray(v).tolist() if np.ndim(v) else float(v)) for k, v in self.dims.items()
         }
+        rms = float(self.rms_m) if np.isfinite(self.rms_m) else None
+        return {"kind": self.kind, **dims, "rms_m": rms}
 
 
 @dataclass(frozen=True, eq=False)
