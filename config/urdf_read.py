@@ -94,10 +94,18 @@ def read_collisions(path: Path | str) -> list[UrdfShape]:
                 if shape.tag == "box":
                     shapes.append(UrdfShape(name, "box", xyz, rpy, size=vec(shape.get("size"))))
                 elif shape.tag == "cylinder":
-                    shapes.append(UrdfShape(name, "cylinder", xyz, rpy,
-                                            radius=float(shape.get("radius", 0)),
-                                            length=float(shape.get("length", 0))))
+                    shapes.append(
+                        UrdfShape(
+                            name,
+                            "cylinder",
+                            xyz,
+                            rpy,
+                            radius=float(shape.get("radius", 0)),
+                            length=float(shape.get("length", 0)),
+                        )
+                    )
                 elif shape.tag == "sphere":
-                    shapes.append(UrdfShape(name, "sphere", xyz, rpy,
-                                            radius=float(shape.get("radius", 0))))
+                    shapes.append(
+                        UrdfShape(name, "sphere", xyz, rpy, radius=float(shape.get("radius", 0)))
+                    )
     return shapes

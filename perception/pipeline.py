@@ -33,7 +33,7 @@ from perception.types import (
     SceneModel,
 )
 
-FIT_MAX_POINTS = 800
+FIT_MAX_POINTS = 400
 
 
 @dataclass(frozen=True, eq=False)

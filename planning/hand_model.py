@@ -202,8 +202,13 @@ class HandModel:
                 caps_a.append(T[:3, :3] @ a + T[:3, 3])
                 caps_b.append(T[:3, :3] @ b + T[:3, 3])
                 radii.append(r)
-        return HandShape(np.array(caps_a), np.array(caps_b), np.array(radii),
-                         np.array(box_T).reshape(-1, 4, 4), np.array(box_half).reshape(-1, 3))
+        return HandShape(
+            np.array(caps_a),
+            np.array(caps_b),
+            np.array(radii),
+            np.array(box_T).reshape(-1, 4, 4),
+            np.array(box_half).reshape(-1, 3),
+        )
 
     def frame_jacobian(self, q_act: np.ndarray, frame: str) -> np.ndarray:
         """(6, 7) Jacobian [linear; angular] of a frame's origin, hand-frame axes, with respect
