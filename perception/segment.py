@@ -1,7 +1,6 @@
-"""Seeded region growing over voxels: neighbours within a radius join a region when their
-colours agree, so objects that do not touch never merge, and touching objects of different
-colours stay apart. Components are grown from every voxel at once (connected components of the
-agreement graph); the seed then picks the target's region."""
+"""Segmentation over voxels: spatial clusters (voxels within a radius of each other: objects
+that do not touch never merge), and seeded region growing inside a cluster on chromaticity
+(touching objects of different colours stay apart), with small fragments merged back."""
 
 from __future__ import annotations
 
@@ -31,37 +30,6 @@ def _offsets(radius_cells: int) -> np.ndarray:
     first = np.argmax(g != 0, axis=1)
     positive = g[np.arange(len(g)), first] > 0
     return g[positive & np.any(g != 0, axis=1)]
-
-
-def grow_regions(
-    keys: np.ndarray, colour: np.ndarray, radius_cells: int, colour_threshold: float
-) -> np.ndarray:
-    """Region labels 0..n-1 per voxel."""
-    n = len(keys)
-    if n == 0:
-        return np.zeros(0, dtype=np.int64)
-    lo = keys.min(axis=0) - radius_cells
-    dims = keys.max(axis=0) + radius_cells - lo + 1
-    grid = np.full(int(np.prod(dims)), -1, dtype=np.int64)
-    flat = np.ravel_multi_index((keys - lo).T, dims)
-    grid[flat] = np.arange(n)
-    chroma = chromaticity(colour)
-    rows, cols = [], []
-    for off in _offsets(max(1, radius_cells)):
-        j = grid[np.ravel_multi_index((keys - lo + off).T, dims)]
-        i = np.flatnonzero(j >= 0)
-        j = j[i]
-        ok = (
-            np.einsum("ij,ij->i", chroma[i] - chroma[j], chroma[i] - chroma[j])
-            <= colour_threshold**2
-        )
-        rows.append(i[ok])
-        cols.append(j[ok])
-    r = np.concatenate(rows)
-    c = np.concatenate(cols)
-    graph = coo_matrix((np.ones(len(r), dtype=np.int8), (r, c)), shape=(n, n))
-    _, labels = connected_components(graph, directed=False)
-    return labels.astype(np.int64)
 
 
 def absorb_fragments(

@@ -92,9 +92,9 @@ def test_outlier_removal_drops_isolated_voxels() -> None:
 
 def test_region_growing_separates_gaps_and_colours_not_shading() -> None:
     a = np.array([[x, y, 0] for x in range(10) for y in range(10)])
-    b = a + [12, 0, 0]  # a 1-cell gap beyond radius 1: apart
-    c = a + [10, 0, 0]  # touching a, another colour: apart
-    d = a + [0, 10, 0]  # touching a, the same hue, darker: together
+    b = a + [0, 0, 5]  # a plane 5 cells above, beyond radius 1: another spatial cluster
+    c = a + [10, 0, 0]  # touching a, another colour: same cluster, not grown into
+    d = a + [0, 10, 0]  # touching a, the same hue, darker: grown into
     keys = np.vstack([a, b, c, d])
     orange = np.array([0.85, 0.35, 0.2])
     colour = np.vstack(
@@ -105,9 +105,24 @@ def test_region_growing_separates_gaps_and_colours_not_shading() -> None:
             np.tile(orange * 0.5, (100, 1)),
         ]
     )
-    labels = segment.grow_regions(keys, colour, 1, 0.06)
-    la, lb, lc, ld = labels[0], labels[100], labels[200], labels[300]
-    assert la == ld and len({la, lb, lc}) == 3
+    clusters = segment.components(keys, 1)
+    assert clusters[0] == clusters[200] == clusters[300] != clusters[100]
+    region = segment.seeded_region_grow(keys, colour, 0, 1, 0.06, clusters == clusters[0])
+    assert region[:100].all() and region[300:].all()
+    assert not region[100:300].any()
+
+
+def test_region_growth_compares_with_the_region_mean_not_the_neighbour() -> None:
+    # A row of voxels whose colour drifts about 0.025 per step from orange toward blue: every
+    # neighbour pair is within the threshold (0.06), the far end is far from the region's mean.
+    n = 25
+    keys = np.array([[x, 0, 0] for x in range(n)])
+    start, end = np.array([0.85, 0.35, 0.2]), np.array([0.2, 0.45, 0.85])
+    colour = np.array([start + (end - start) * k / (n - 1) for k in range(n)])
+    steps = np.linalg.norm(np.diff(segment.chromaticity(colour), axis=0), axis=1)
+    assert steps.max() < 0.06
+    region = segment.seeded_region_grow(keys, colour, 0, 1, 0.06, np.ones(n, bool))
+    assert region[:2].all() and not region[-1]
 
 
 def test_small_fragments_join_the_one_region_they_border() -> None:
