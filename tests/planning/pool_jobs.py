@@ -1,0 +1,54 @@
+"""Jobs and initializers for tests/planning/test_pool.py.
+
+They live in an importable module, not in the test file, because spawned workers unpickle
+functions by module and name: the child imports this module, never the test itself.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from typing import Any
+
+
+def init_state(scale: float) -> dict[str, Any]:
+    """A stand-in for loading a hand model: the state every job on this worker receives."""
+    return {"scale": scale, "pid": os.getpid()}
+
+
+def init_raises(message: str) -> dict[str, Any]:
+    """An initializer that fails, as a missing URDF would."""
+    raise RuntimeError(message)
+
+
+def scaled(state: dict[str, Any], x: float) -> float:
+    """Reads the initializer's state: proves the job ran with it."""
+    return float(state["scale"] * x)
+
+
+def worker_pid(state: dict[str, Any]) -> int:
+    """The pid of the worker that ran the job (and that warmed up the state)."""
+    assert state["pid"] == os.getpid()
+    return os.getpid()
+
+
+def raises(state: dict[str, Any], message: str) -> None:
+    """An exception inside a job: the pool reports it and keeps the worker."""
+    raise ValueError(message)
+
+
+def hard_exit(state: dict[str, Any], code: int) -> None:
+    """A worker dying mid-job without a word, as a segfault in native code would."""
+    os._exit(code)
+
+
+def segfault(state: dict[str, Any]) -> None:
+    """A worker killed by SIGSEGV mid-job, as a crash in a native library would."""
+    os.kill(os.getpid(), signal.SIGSEGV)
+
+
+def sleep_then(state: dict[str, Any], seconds: float, value: float) -> float:
+    """A job that takes `seconds`: past its deadline it must be stopped from outside."""
+    time.sleep(seconds)
+    return value
