@@ -412,8 +412,15 @@ def _object_model(
     # The fit needs the surface's shape, not every voxel: a deterministic subsample bounds
     # its time on close views with thousands of voxels.
     step = max(1, len(tvox.hand) // FIT_MAX_POINTS)
+    # Objects stand on the support, so its normal is the axis to try; the search over free
+    # axes when nothing fits costs 35-60 ms on shapes no primitive explains (a duck, a teddy),
+    # and the "none" result that follows is the same AABB either way.
     primitive = shape.fit_best(
-        tvox.hand[::step], up_hand, view_hand, max_rms_m=p.primitive_max_rms_m
+        tvox.hand[::step],
+        up_hand,
+        view_hand,
+        max_rms_m=p.primitive_max_rms_m,
+        retry_without_hint=plane is None,
     )
     primitive = _complete_unseen(
         primitive,
