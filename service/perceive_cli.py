@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 from pathlib import Path
@@ -42,13 +43,18 @@ def add_parser(sub: argparse._SubParsersAction, add_config_args, func) -> None:
     p.set_defaults(func=func)
 
 
+@functools.lru_cache(maxsize=4)
+def _hand_model(urdf: Path, side: str):
+    from planning.hand_model import HandModel
+
+    return HandModel.from_urdf(urdf, side)
+
+
 def hand_shape_for(settings: GraspdSettings, positions: dict[str, float] | None):
     """The hand's geometry at the recorded joint state (None when the frame has none)."""
     if positions is None:
         return None
-    from planning.hand_model import HandModel
-
-    model = HandModel.from_urdf(settings.hand.urdf, settings.hand.side)
+    model = _hand_model(settings.hand.urdf, settings.hand.side)
     q = np.array(
         [
             positions.get(n, lo)
