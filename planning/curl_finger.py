@@ -108,6 +108,32 @@ def _local_minima(d: np.ndarray) -> np.ndarray:
     return np.flatnonzero(left_ok & right_ok)
 
 
+def checked_inputs(
+    model: HandModel,
+    q_start_act: np.ndarray,
+    target_points_hand: np.ndarray,
+    target_normals_hand: np.ndarray,
+    target_bvh: BVH,
+    camera_origin_hand: np.ndarray,
+    fingertip_radius_m: float,
+    max_candidates: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+    """The inputs every finger's candidate search shares, checked: (q0, points, normals,
+    camera origin, fingertip radius). Raises ValueError naming the bad one."""
+    q0 = _finite(q_start_act, (len(model.lower_act),), "q_start_act")
+    pts = _finite(target_points_hand, (None, 3), "target_points_hand")
+    normals = _finite(target_normals_hand, (len(pts), 3), "target_normals_hand")
+    if len(pts) == 0 or len(pts) != target_bvh.n_points:
+        raise ValueError(f"{len(pts)} target points for a BVH of {target_bvh.n_points}")
+    camera = _finite(camera_origin_hand, (3,), "camera_origin_hand")
+    radius = float(fingertip_radius_m)
+    if not np.isfinite(radius) or radius <= 0.0:
+        raise ValueError(f"fingertip_radius_m must be finite and > 0, got {fingertip_radius_m}")
+    if max_candidates < 1:
+        raise ValueError(f"max_candidates must be >= 1, got {max_candidates}")
+    return q0, pts, normals, camera, radius
+
+
 def curl_candidates(
     model: HandModel,
     finger: str,
@@ -141,19 +167,18 @@ def curl_candidates(
     """
     if finger not in CURL_FINGERS:
         raise ValueError(f"finger must be one of {CURL_FINGERS}, got {finger!r}")
-    q0 = _finite(q_start_act, (len(model.lower_act),), "q_start_act")
-    pts = _finite(target_points_hand, (None, 3), "target_points_hand")
-    normals = _finite(target_normals_hand, (len(pts), 3), "target_normals_hand")
-    if len(pts) == 0 or len(pts) != target_bvh.n_points:
-        raise ValueError(f"{len(pts)} target points for a BVH of {target_bvh.n_points}")
-    camera = _finite(camera_origin_hand, (3,), "camera_origin_hand")
-    radius = float(fingertip_radius_m)
-    if not np.isfinite(radius) or radius <= 0.0:
-        raise ValueError(f"fingertip_radius_m must be finite and > 0, got {fingertip_radius_m}")
+    q0, pts, normals, camera, radius = checked_inputs(
+        model,
+        q_start_act,
+        target_points_hand,
+        target_normals_hand,
+        target_bvh,
+        camera_origin_hand,
+        fingertip_radius_m,
+        max_candidates,
+    )
     if samples < 2:
         raise ValueError(f"samples must be >= 2, got {samples}")
-    if max_candidates < 1:
-        raise ValueError(f"max_candidates must be >= 1, got {max_candidates}")
 
     chain = model.fingers[finger]
     (j,) = chain.actuated_index

@@ -35,7 +35,7 @@ import numpy as np
 from config.schema import RRTStarSettings, ScoringWeights
 from perception.bvh import BVH
 from planning.collision import CollisionScene
-from planning.curl_finger import FingerCandidate, _candidate, _finite
+from planning.curl_finger import FingerCandidate, _candidate, _finite, checked_inputs
 from planning.hand_model import HandModel
 from planning.rrt_star import RRTStarProblem, interpolating_edges_valid, plan
 from planning.scoring import score_candidates
@@ -110,12 +110,16 @@ def thumb_candidates(
     given seed. Raises ValueError for NaN or inf inputs, wrong shapes, a start outside the
     joint limits, a non-positive fingertip radius, samples < 1 or max_candidates < 1.
     """
-    q0 = _finite(q_start_act, (len(model.lower_act),), "q_start_act")
-    pts = _finite(target_points_hand, (None, 3), "target_points_hand")
-    normals = _finite(target_normals_hand, (len(pts), 3), "target_normals_hand")
-    if len(pts) == 0 or len(pts) != target_bvh.n_points:
-        raise ValueError(f"{len(pts)} target points for a BVH of {target_bvh.n_points}")
-    camera = _finite(camera_origin_hand, (3,), "camera_origin_hand")
+    q0, pts, normals, camera, radius = checked_inputs(
+        model,
+        q_start_act,
+        target_points_hand,
+        target_normals_hand,
+        target_bvh,
+        camera_origin_hand,
+        fingertip_radius_m,
+        max_candidates,
+    )
     opp = None
     if opposition_hand is not None:
         opp = _finite(opposition_hand, (3,), "opposition_hand")
@@ -123,13 +127,8 @@ def thumb_candidates(
         if norm == 0.0:
             raise ValueError("opposition_hand must be non-zero")
         opp = opp / norm
-    radius = float(fingertip_radius_m)
-    if not np.isfinite(radius) or radius <= 0.0:
-        raise ValueError(f"fingertip_radius_m must be finite and > 0, got {fingertip_radius_m}")
     if samples < 1:
         raise ValueError(f"samples must be >= 1, got {samples}")
-    if max_candidates < 1:
-        raise ValueError(f"max_candidates must be >= 1, got {max_candidates}")
     if not model.within_limits(q0):
         raise ValueError(f"q_start_act {q0} outside the joint limits")
 
