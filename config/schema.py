@@ -185,6 +185,35 @@ class IKSettings:
 
 
 @dataclass(frozen=True)
+class WristSettings:
+    """Where the hand goes for a grasp (`planning.wrist`) and how its path there is searched."""
+
+    palm_gap_m: float = field(metadata=bounds(ge=0.0, le=0.05))
+    approach_clearance_m: float = field(metadata=bounds(gt=0.0, le=0.3))
+    search_margin_m: float = field(metadata=bounds(ge=0.0, le=0.5))
+    yaw_weight_m_per_rad: float = field(metadata=bounds(gt=0.0, le=1.0))
+    edge_resolution_m: float = field(metadata=bounds(gt=0.0, le=0.05))
+    step_m: float = field(metadata=bounds(gt=0.0, le=0.5))
+
+
+@dataclass(frozen=True)
+class GraspSelection:
+    """Whole-hand selection (`planning.planner`): what makes a set of finger contacts a grasp,
+    how far the search for one goes, and what the fallback and relaxation levels change."""
+
+    reach_tolerance_m: float = field(metadata=bounds(ge=0.0, le=0.2))
+    min_curl_contacts: int = field(metadata=bounds(ge=0, le=4))
+    touch_tolerance_m: float = field(metadata=bounds(gt=0.0, le=0.02))
+    curl_samples: int = field(metadata=bounds(ge=2, le=10000))
+    thumb_samples: int = field(metadata=bounds(ge=1, le=100000))
+    max_combinations: int = field(metadata=bounds(ge=1, le=100000))
+    preshape_backoff_rad: float = field(metadata=bounds(ge=0.0, le=3.2))
+    precision_max_extent_m: float = field(metadata=bounds(ge=0.0, le=0.3))
+    relaxed_scale: float = field(metadata=bounds(ge=1.0, le=10.0))
+    job_grace_ms: float = field(metadata=bounds(ge=0.0, le=10000.0))
+
+
+@dataclass(frozen=True)
 class PlanningParams:
     finger_separation_m: float = field(metadata=bounds(ge=0.0, le=0.1))
     clearance_margin_m: float = field(metadata=bounds(ge=0.0, le=0.1))
@@ -193,6 +222,8 @@ class PlanningParams:
     scoring: ScoringWeights
     rrt: RRTStarSettings
     ik: IKSettings
+    wrist: WristSettings
+    grasp: GraspSelection
 
 
 @dataclass(frozen=True)
