@@ -587,7 +587,8 @@ def _complete_unseen(
     the plane, so its height reaches down to it (a camera above sees only the top); a top face
     that is round rather than square is a cylinder's. Along a horizontal axis the depth behind
     the only visible face is not in the data: assume a square footprint (the depth equals the
-    other horizontal size) and push the centre back from the camera by half of it. Both are
+    other horizontal size; with no plane to say which seen size is horizontal, the smaller one)
+    and push the centre back from the camera by half of it. Both are
     priors, not measurements: `size_observed` stays 0 so that a planner can tell."""
     from dataclasses import replace
 
@@ -613,7 +614,10 @@ def _complete_unseen(
             others = [i for i in range(3) if i != j and i != vertical and seen[i] > 0]
             if not others:
                 continue
-            size[j] = size[others[0]]
+            # Without a support plane the vertical is unknown and both seen sizes are
+            # candidates: the smaller is taken, as an object's height is usually its longest
+            # side (the block from the wrist camera: 60 mm, not its 110 mm height).
+            size[j] = min(size[i] for i in others)
             away = np.sign(a @ (centre - view)) or 1.0
             centre = centre + a * away * size[j] / 2
     dims = {**prim.dims, "size_m": tuple(float(v) for v in size)}
