@@ -36,6 +36,11 @@ plane), FCL only for the survivors (each part's AABB tree, then the shape pair).
 an overestimate that depends on the argument order (`_both_ways`), so every narrow-phase
 distance is asked both ways and the smaller kept.
 
+Moving the hand. Hand queries take an optional `base_T`, the hand base's pose in the scene's
+frame (the frame the scene was perceived in), so a wrist planner checks the hand at another
+base pose against the unchanged scene: every shape is posed as base_T @ FK(q). `None` is the
+identity and exactly the fixed-wrist query.
+
 Not thread-safe (one HandModel, cached poses); make one scene per worker.
 """
 
@@ -291,7 +296,7 @@ class _HandShapes:
     gives any support extent in closed form, and one FCL object each."""
 
     def __init__(self, model: HandModel) -> None:
-        shapes = read_collisions(model.urdf_path)
+        shapes = _collisions(str(model.urdf_path))
         self.links: tuple[str, ...] = tuple(dict.fromkeys(s.link for s in shapes))
         link_index = {name: i for i, name in enumerate(self.links)}
         n = len(shapes)
@@ -344,6 +349,15 @@ class _HandShapes:
         )
 
 
+_SELF_PAIRS: dict[str, np.ndarray] = {}
+
+
+@functools.lru_cache(maxsize=8)
+def _collisions(urdf: str) -> tuple:
+    """The URDF's collision shapes, parsed once per file (frozen records)."""
+    return tuple(read_collisions(urdf))
+
+
 def _link_parents(model: HandModel) -> dict[str, str]:
     return {j.child: j.parent for j in read_joints(model.urdf_path).values()}
 
@@ -351,8 +365,10 @@ def _link_parents(model: HandModel) -> dict[str, str]:
 class CollisionScene:
     """The hand against one scene, in the hand frame. Build with `from_parts` or `from_scene`.
 
-    Hand queries take the 7 actuated joint angles (`config.o7.ACTUATED_JOINTS` order); the
-    last configuration's poses are cached, so several queries at one q pose the hand once."""
+    Hand queries take the 7 actuated joint angles (`config.o7.ACTUATED_JOINTS` order) and,
+    optionally, the hand base's pose `base_T` in the scene's frame; the last (q, base_T)'s
+    poses are cached, so several queries at one configuration pose the hand once, and the FK
+    of the last q is kept on its own, so moving only the base skips it."""
 
     def __init__(
         self,
@@ -398,8 +414,10 @@ class CollisionScene:
         self._dirs = _AXES if self._plane is None else np.vstack([_AXES, self._plane.normal])
 
         n = len(self._hand.objects)
-        self._q_key: bytes | None = None
-        self._T = np.zeros((n, 4, 4))
+        self._q_key: bytes | None = None  # the posed (q, base_T), see `_pose`
+        self._fk_key: bytes | None = None  # the q behind _T_fk
+        self._T_fk = np.zeros((n, 4, 4))  # each shape at the last q, base at the identity
+        self._T = np.zeros((n, 4, 4))  # each shape as posed: base_T @ _T_fk
         self._lo = np.zeros((n, 3))
         self._hi = np.zeros((n, 3))
         self._seg_a = np.zeros((n, 3))  # each shape's axis segment (a point for non-cylinders)
@@ -410,7 +428,12 @@ class CollisionScene:
         self._R = [self._T[i, :3, :3] for i in range(n)]
         self._t = [self._T[i, :3, 3] for i in range(n)]
         self._in_fcl = [False] * n
-        self._self_pairs = self._allowed_self_pairs()
+        # The allowed pairs depend on the hand alone (and cost some 3 ms of FCL calls at the
+        # open pose): computed once per URDF and process, as every plan builds new scenes.
+        key = str(model.urdf_path)
+        if key not in _SELF_PAIRS:
+            _SELF_PAIRS[key] = self._allowed_self_pairs()
+        self._self_pairs = _SELF_PAIRS[key]
         self.self_collision_pairs: tuple[tuple[str, str], ...] = tuple(
             dict.fromkeys(
                 (self._hand.shape_link[a], self._hand.shape_link[b]) for a, b in self._self_pairs
@@ -491,16 +514,30 @@ class CollisionScene:
 
     # --- posing the hand -------------------------------------------------------------------
 
-    def _pose(self, q_act: np.ndarray) -> None:
+    def _pose(self, q_act: np.ndarray, base_T: np.ndarray | None = None) -> None:
+        """Pose every hand shape at q_act with the hand base at base_T (scene frame; None is
+        the identity). The FK result is kept apart from the base pose, so a wrist search that
+        moves the base at a fixed q runs FK once and then only one (n, 4, 4) product a pose."""
         q = np.asarray(q_act, dtype=float)
         if q.shape != (len(self.model.actuated_joint_names),) or not np.all(np.isfinite(q)):
             raise ValueError(f"q_act must be 7 finite joint angles, got shape {q.shape}")
-        key = q.tobytes()
+        q_key = q.tobytes()
+        B = None if base_T is None else _checked_base(base_T)
+        # The two key lengths differ, so a posed base can never alias the identity's key.
+        key = q_key if B is None else q_key + B.tobytes()
         if key == self._q_key:
             return
-        poses = self.model.frame_poses(q)
-        hand_T_link = np.stack([poses[name] for name in self._hand.links])
-        np.matmul(hand_T_link[self._hand.shape_link_index], self._hand.link_T_shape, out=self._T)
+        if q_key != self._fk_key:
+            poses = self.model.frame_poses(q)
+            hand_T_link = np.stack([poses[name] for name in self._hand.links])
+            np.matmul(
+                hand_T_link[self._hand.shape_link_index], self._hand.link_T_shape, out=self._T_fk
+            )
+            self._fk_key = q_key
+        if B is None:
+            self._T[:] = self._T_fk
+        else:
+            np.matmul(B, self._T_fk, out=self._T)
         R, t = self._T[:, :3, :3], self._T[:, :3, 3]
         # One pass for the AABB half-widths (x, y, z) and, with a plane, the reach along n.
         reach = self._hand.extent(R, self._dirs)
@@ -525,10 +562,14 @@ class CollisionScene:
 
     # --- hand against scene ----------------------------------------------------------------
 
-    def hand_collides(self, q_act: np.ndarray, *, distance: bool = True) -> CollisionReport:
+    def hand_collides(
+        self, q_act: np.ndarray, *, distance: bool = True, base_T: np.ndarray | None = None
+    ) -> CollisionReport:
         """Every (link, part) in contact at q_act, and the hand's clearance if `distance`
-        (skipping it saves the distance queries when only the yes/no matters)."""
-        self._pose(q_act)
+        (skipping it saves the distance queries when only the yes/no matters). `base_T` (4x4,
+        rigid) poses the hand base in the scene's frame, so a moved wrist is checked against
+        the scene as perceived; None is the identity (the hand where the scene was seen)."""
+        self._pose(q_act, base_T)
         links = self._hand.shape_link
         found: set[tuple[str, str]] = set()
         overlap = np.all(
@@ -552,11 +593,16 @@ class CollisionScene:
         return CollisionReport(False, (), self._clearance(every).distance_m)
 
     def link_distances(
-        self, q_act: np.ndarray, links: Iterable[str] | None = None
+        self,
+        q_act: np.ndarray,
+        links: Iterable[str] | None = None,
+        *,
+        base_T: np.ndarray | None = None,
     ) -> dict[str, Clearance]:
         """Each link's clearance to the scene at q_act (all links with collision geometry by
-        default; `hand_base_link` is the palm and wrist)."""
-        self._pose(q_act)
+        default; `hand_base_link` is the palm and wrist), the base posed at `base_T` as in
+        `hand_collides`."""
+        self._pose(q_act, base_T)
         names = self._hand.links if links is None else tuple(links)
         unknown = [n for n in names if n not in self._hand.by_link]
         if unknown:
@@ -712,6 +758,23 @@ class CollisionScene:
             if fcl.collide(self._fcl(int(i)), self._fcl(int(j)), _CREQ, fcl.CollisionResult()):
                 found[pair] = None
         return tuple(found)
+
+
+def _checked_base(base_T: np.ndarray) -> np.ndarray:
+    """base_T as a contiguous float 4x4, or ValueError unless it is a finite rigid transform:
+    the support extents and FCL poses assume a rotation, and a scaled or sheared matrix would
+    silently mis-size every shape. (Plain array arithmetic: this runs on every wrist-search
+    state, where np.allclose and np.linalg.det would cost more than the posing.)"""
+    B = np.ascontiguousarray(base_T, dtype=float)
+    if B.shape != (4, 4) or not np.isfinite(B).all():
+        raise ValueError(f"base_T must be a finite 4x4 transform, got shape {B.shape}")
+    R = B[:3, :3]
+    orthonormal = float(np.abs(R.T @ R - _AXES).max()) <= 1e-6
+    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
+    right_handed = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g) > 0.0
+    if not (orthonormal and right_handed and B[3].tolist() == [0.0, 0.0, 0.0, 1.0]):
+        raise ValueError("base_T must be rigid: a right-handed rotation and last row 0 0 0 1")
+    return B
 
 
 def _capsule(a: np.ndarray, b: np.ndarray, radius: float) -> fcl.CollisionObject:
