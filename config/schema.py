@@ -202,10 +202,12 @@ class GraspSelection:
     how far the search for one goes, and what the fallback and relaxation levels change."""
 
     reach_tolerance_m: float = field(metadata=bounds(ge=0.0, le=0.2))
-    min_curl_contacts: int = field(metadata=bounds(ge=0, le=4))
+    min_curl_contacts: int = field(metadata=bounds(ge=1, le=4))
+    opposition_max_angle_deg: float = field(metadata=bounds(ge=0.0, le=90.0))
     touch_tolerance_m: float = field(metadata=bounds(gt=0.0, le=0.02))
-    curl_samples: int = field(metadata=bounds(ge=2, le=10000))
-    thumb_samples: int = field(metadata=bounds(ge=1, le=100000))
+    unseen_depth_m: float = field(metadata=bounds(ge=0.0, le=0.3))
+    thumb_roll_steps: int = field(metadata=bounds(ge=1, le=100))
+    thumb_pitch_steps: int = field(metadata=bounds(ge=1, le=100))
     max_combinations: int = field(metadata=bounds(ge=1, le=100000))
     preshape_backoff_rad: float = field(metadata=bounds(ge=0.0, le=3.2))
     precision_max_extent_m: float = field(metadata=bounds(ge=0.0, le=0.3))

@@ -182,6 +182,27 @@ class HandModel:
         self._fk(q_act)
         return pin.updateFramePlacement(self.model, self.data, self._frame_id[frame]).translation
 
+    def frame_poses_of(self, q_act: np.ndarray, frames: tuple[str, ...]) -> np.ndarray:
+        """(k, 4, 4) hand_T_frame of the named frames, one FK: cheaper than `frame_poses`
+        when a search needs only one finger's links."""
+        self._fk(q_act)
+        update = pin.updateFramePlacement
+        return np.array(
+            [update(self.model, self.data, self._frame_id[f]).homogeneous for f in frames]
+        )
+
+    def link_capsules(
+        self, links: tuple[str, ...]
+    ) -> list[tuple[int, np.ndarray, np.ndarray, float]]:
+        """The capsules (a cylinder with its end sphere, or a sphere) of the named links, each
+        as (index into `links`, segment start, segment end, radius) in its link's frame."""
+        index = {link: i for i, link in enumerate(links)}
+        return [
+            (index[link], a, b, r)
+            for link, kind, a, b, r, _, _ in self._shapes
+            if kind == "capsule" and link in index
+        ]
+
     def fingertip_positions(self, q_act: np.ndarray) -> np.ndarray:
         """(5, 3) fingertip positions in the hand frame, in `config.o7.FINGERS` order."""
         self._fk(q_act)

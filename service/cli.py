@@ -205,6 +205,12 @@ def cmd_perceive(args: argparse.Namespace) -> int:
     return perceive_cli.run(args, settings_of(args))
 
 
+def cmd_plan(args: argparse.Namespace) -> int:
+    from service import plan_cli
+
+    return plan_cli.run(args, settings_of(args))
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from service import demo
 
@@ -302,6 +308,10 @@ def build_parser() -> argparse.ArgumentParser:
     from service import perceive_cli
 
     perceive_cli.add_parser(sub, add_config_args, cmd_perceive)
+
+    from service import plan_cli
+
+    plan_cli.add_parser(sub, add_config_args, cmd_plan)
 
     p = sub.add_parser(
         "demo",

@@ -52,3 +52,22 @@ def sleep_then(state: dict[str, Any], seconds: float, value: float) -> float:
     """A job that takes `seconds`: past its deadline it must be stopped from outside."""
     time.sleep(seconds)
     return value
+
+
+def finger_job_crashing(state: Any, job: Any, *clock: Any) -> Any:
+    """The index finger's job kills its worker, as a crash in native code would; the other
+    fingers plan normally."""
+    from planning.finger_jobs import run_finger_job
+
+    if job.finger == "index":
+        os._exit(3)
+    return run_finger_job(state, job, *clock)
+
+
+def finger_job_hanging(state: Any, job: Any, *clock: Any) -> Any:
+    """The thumb's job never returns (a hung worker); the other fingers plan normally."""
+    from planning.finger_jobs import run_finger_job
+
+    if job.finger == "thumb":
+        time.sleep(3600)
+    return run_finger_job(state, job, *clock)

@@ -1,0 +1,248 @@
+"""The shape-based fallback grasp: when the per-finger search finds no consistent set of
+contacts in its budget (or a finger's job died), the hand grasps the fitted primitive instead.
+
+The primitive (cylinder, box or sphere, which covers the object's unseen back) becomes the
+whole object: its surface is sampled densely with its analytic outward normals
+(`primitive_surface`), and a `GraspProblem` over those points replaces the perceived one.
+Then:
+
+- power grasp (objects wider than `precision_max_extent_m`): every curl finger closes onto the
+  primitive (the same closing sweeps as the planner), and the thumb takes the posture whose
+  touch is most nearly opposite the fingers' contacts (the largest -n_thumb . mean(n_fingers)),
+  not the best eq. 17 score: with no perceived geometry to trust, opposition is what holds;
+- precision grasp (small objects): index and middle close onto the primitive, ring and pinky
+  stay open, and the thumb's tip is put by DLS IK (`planning.ik.solve_finger`, eq. 16) on the
+  primitive's far side, through its centre from the two fingers' contacts.
+
+Pure: arrays in, frozen dataclasses out.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from config.schema import IKSettings
+from perception.bvh import BVH
+from perception.types import Primitive
+from planning import ik
+from planning.closing import Stop
+from planning.finger_jobs import (
+    THUMB,
+    THUMB_CLOSING_JOINT,
+    Candidate,
+    FingerJob,
+    WorkerState,
+    run_finger_job,
+    thumb_path,
+)
+from planning.grasp_problem import GraspProblem
+from planning.grasp_types import readonly
+
+# Surface samples of the primitive are about this far apart (m).
+SURFACE_SPACING_M = 0.004
+
+
+def primitive_surface(primitive: Primitive, spacing_m: float = SURFACE_SPACING_M):
+    """(points (N, 3), outward unit normals (N, 3)) on the primitive's whole surface, about
+    `spacing_m` apart, in the primitive's frame of reference (its centre and axes)."""
+    R = np.asarray(primitive.axes, dtype=np.float64)
+    c = np.asarray(primitive.centre, dtype=np.float64)
+    dims = primitive.dims
+    if primitive.kind == "cylinder":
+        r, h = float(dims["radius_m"]), float(dims["height_m"])  # type: ignore[arg-type]
+        n_a = max(8, int(np.ceil(2 * np.pi * r / spacing_m)))
+        n_z = max(2, int(np.ceil(h / spacing_m)) + 1)
+        a, z = np.meshgrid(
+            np.linspace(0, 2 * np.pi, n_a, endpoint=False), np.linspace(-h / 2, h / 2, n_z)
+        )
+        radial = np.stack([np.cos(a.ravel()), np.sin(a.ravel()), np.zeros(a.size)], axis=1)
+        side = r * radial + np.outer(z.ravel(), [0.0, 0.0, 1.0])
+        pts, nrm = [side], [radial]
+        for sign in (-1.0, 1.0):  # caps: concentric rings
+            for rho in np.arange(spacing_m, r, spacing_m):
+                k = max(6, int(np.ceil(2 * np.pi * rho / spacing_m)))
+                t = np.linspace(0, 2 * np.pi, k, endpoint=False)
+                ring = np.stack([rho * np.cos(t), rho * np.sin(t), np.full(k, sign * h / 2)], 1)
+                pts.append(ring)
+                nrm.append(np.tile([0.0, 0.0, sign], (k, 1)))
+        local, normals = np.vstack(pts), np.vstack(nrm)
+    elif primitive.kind == "box":
+        half = np.asarray(dims["size_m"], dtype=np.float64) / 2
+        pts, nrm = [], []
+        for axis in range(3):
+            u, v = [i for i in range(3) if i != axis]
+            gu = np.linspace(-half[u], half[u], max(2, int(np.ceil(2 * half[u] / spacing_m)) + 1))
+            gv = np.linspace(-half[v], half[v], max(2, int(np.ceil(2 * half[v] / spacing_m)) + 1))
+            uu, vv = np.meshgrid(gu, gv)
+            for sign in (-1.0, 1.0):
+                face = np.zeros((uu.size, 3))
+                face[:, u], face[:, v], face[:, axis] = uu.ravel(), vv.ravel(), sign * half[axis]
+                n = np.zeros(3)
+                n[axis] = sign
+                pts.append(face)
+                nrm.append(np.tile(n, (len(face), 1)))
+        local, normals = np.vstack(pts), np.vstack(nrm)
+    elif primitive.kind == "sphere":
+        r = float(dims["radius_m"])  # type: ignore[arg-type]
+        n = max(32, int(np.ceil(4 * np.pi * r * r / spacing_m**2)))
+        i = np.arange(n) + 0.5
+        phi = np.arccos(1 - 2 * i / n)
+        theta = np.pi * (1 + 5**0.5) * i
+        normals = np.stack(
+            [np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)], axis=1
+        )
+        local = r * normals
+    else:
+        raise ValueError(f"no surface for a primitive of kind {primitive.kind!r}")
+    return local @ R.T + c, normals @ R.T
+
+
+def primitive_problem(problem: GraspProblem) -> GraspProblem:
+    """The problem with the target replaced by its primitive's sampled surface."""
+    points, normals = primitive_surface(problem.primitive)
+    return dataclasses.replace(
+        problem,
+        key=problem.key + "/primitive",
+        points=readonly(points),
+        normals=readonly(normals),
+        bvh=BVH.build(points, problem.leaf_size),
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class FallbackGrasp:
+    """Per finger the chosen candidate (None: the finger stays open), the kind, and why."""
+
+    kind: str  # "fallback_power" | "fallback_precision"
+    chosen: dict[str, Candidate | None]
+    notes: tuple[str, ...]
+
+
+def object_extent(primitive: Primitive) -> float:
+    """The primitive's smallest width across: what a grasp must span."""
+    d = primitive.dims
+    if primitive.kind == "cylinder":
+        return 2 * float(d["radius_m"])  # type: ignore[arg-type]
+    if primitive.kind == "box":
+        return float(np.min(d["size_m"]))  # type: ignore[arg-type]
+    if primitive.kind == "sphere":
+        return 2 * float(d["radius_m"])  # type: ignore[arg-type]
+    return float("inf")
+
+
+def fallback_grasp(
+    state: WorkerState,
+    base_job: FingerJob,
+    problem: GraspProblem,
+    precision_max_extent_m: float,
+    ik_settings: IKSettings,
+    ik_budget_ms: float,
+    fingertip_radius_m: float,
+) -> FallbackGrasp:
+    """The shape-based grasp for `problem` (module docstring). base_job supplies q_start, the
+    parameters and the budget; each finger runs the ordinary job against the primitive."""
+    prim = primitive_problem(problem)
+    precision = object_extent(problem.primitive) <= precision_max_extent_m
+    curl = ("index", "middle") if precision else ("index", "middle", "ring", "pinky")
+    chosen: dict[str, Candidate | None] = {f: None for f in ("ring", "pinky")}
+    notes: list[str] = []
+    for f in curl:
+        out = run_finger_job(state, dataclasses.replace(base_job, finger=f, problem=prim))
+        chosen[f] = out.candidates[0] if out.candidates else None
+        if not out.candidates:
+            notes.append(f"{f}: {out.note}")
+    contacts = [c.stop for c in chosen.values() if c is not None]
+    if precision:
+        chosen[THUMB] = _precision_thumb(
+            state, base_job, prim, contacts, ik_settings, ik_budget_ms, fingertip_radius_m, notes
+        )
+    else:
+        out = run_finger_job(state, dataclasses.replace(base_job, finger=THUMB, problem=prim))
+        chosen[THUMB] = _most_opposed(list(out.candidates), contacts)
+        if not out.candidates:
+            notes.append(f"thumb: {out.note}")
+    kind = "fallback_precision" if precision else "fallback_power"
+    return FallbackGrasp(kind, chosen, tuple(notes))
+
+
+def _most_opposed(cands: list[Candidate], finger_stops) -> Candidate | None:
+    if not cands:
+        return None
+    if not finger_stops:
+        return cands[0]
+    mean_n = np.mean([s.normal_hand for s in finger_stops], axis=0)
+    return max(cands, key=lambda c: float(-c.stop.normal_hand @ mean_n))
+
+
+def _precision_thumb(
+    state: WorkerState,
+    job: FingerJob,
+    prim: GraspProblem,
+    finger_stops,
+    ik_settings: IKSettings,
+    ik_budget_ms: float,
+    tip_r: float,
+    notes: list[str],
+) -> Candidate | None:
+    """The thumb's tip by IK on the primitive's far side from the fingers' contacts."""
+    model = state.model
+    if not finger_stops:
+        notes.append("thumb: no finger contact to oppose")
+        return None
+    centre = np.asarray(prim.primitive.centre)
+    f_mean = np.mean([s.contact_hand for s in finger_stops], axis=0)
+    direction = centre - f_mean
+    norm = float(np.linalg.norm(direction))
+    if norm == 0.0:
+        notes.append("thumb: the fingers' contacts are at the object's centre")
+        return None
+    direction /= norm
+    # The surface point of the primitive farthest along the direction, then the tip's centre
+    # one fingertip radius outside it.
+    k = int(np.argmax(prim.points @ direction))
+    contact, normal = prim.points[k], prim.normals[k]
+    result = ik.solve_finger(
+        model, THUMB, contact + tip_r * normal, job.q_start, ik_settings, budget_ms=ik_budget_ms
+    )
+    if not result.reached and result.position_error_m > job.params.touch_tolerance_m:
+        notes.append(f"thumb: IK could not reach the far side ({result.reason})")
+        return None
+    q = np.array(result.q_act)
+    q_pre = q.copy()
+    q_pre[THUMB_CLOSING_JOINT] = max(
+        float(model.lower_act[THUMB_CLOSING_JOINT]),
+        q[THUMB_CLOSING_JOINT] - job.params.preshape_backoff_rad,
+    )
+    world = state.world_for(prim)
+    path, why = thumb_path(
+        model,
+        state.probes[THUMB],
+        world,
+        job.q_start,
+        q_pre,
+        job.params.rrt,
+        job.budget_s,
+        job.seed,
+    )
+    if path is None:
+        notes.append(f"thumb: {why}")
+        return None
+    tip = np.asarray(model.frame_position(q, model.fingers[THUMB].tip_frame), dtype=np.float64)
+    stop = Stop(
+        finger=THUMB,
+        q_act=readonly(q),
+        closing_joint=THUMB_CLOSING_JOINT,
+        touched=True,
+        blocked_by="target",
+        contact_hand=readonly(contact),
+        normal_hand=readonly(normal),
+        probe_hand=readonly(tip - tip_r * normal),
+        approach_hand=readonly(-normal),
+        gap_m=float(result.position_error_m),
+        link=model.fingers[THUMB].links[-1],
+        env_gap_m=float("inf"),
+    )
+    return Candidate(THUMB, readonly(q), readonly(q_pre), stop, float("nan"), {}, readonly(path))

@@ -1,0 +1,366 @@
+"""One finger's planning job, as the pool's workers (or the planner inline) run it.
+
+Each finger is planned on its own, as the paper has it:
+
+- a curl finger (index..pinky) closes along its one joint; its tree degenerates to that arc,
+  and the job's answer is where on it the finger first lands on the object (the closing sweep
+  of `planning.closing`, from the open pose), scored with eq. 17;
+- the thumb closes along its CMC yaw from a posture (roll, pitch): the job sweeps a grid of
+  postures, scores every first touch with eq. 17, and for the best ones finds a collision-free
+  joint-space path from the thumb's current joints to its pre-shape (the posture, backed off
+  its touch): the direct segment when it is free, else the project's RRT* in the thumb's 3-D
+  joint box, with edges checked against the same probes.
+
+The job stops at its own budget (`FingerJob.budget_s`) and returns what it has, so a late
+finger still answers with its best-so-far; the pool's deadline (a little later) is only for a
+worker that hangs.
+
+`warm_worker` is the pool's initializer: it loads the hand model and builds every finger's
+probes and IK tables once per worker process.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+from config.schema import RRTStarSettings, ScoringWeights
+from planning import ik
+from planning.closing import ContactWorld, FingerProbes, Stop, finger_probes, probe_points, sweep
+from planning.grasp_problem import GraspProblem
+from planning.grasp_types import readonly
+from planning.hand_model import HandModel
+from planning.rrt_star import RRTStarProblem, interpolating_edges_valid, plan
+from planning.scoring import score_candidates
+
+THUMB = "thumb"
+CURL_FINGERS = ("index", "middle", "ring", "pinky")
+# The thumb closes along its CMC yaw; roll and pitch set the posture it closes in.
+THUMB_CLOSING_JOINT = 1
+# Edge checks of the thumb's path every this many radians (about 1.5 mm at the tip).
+THUMB_EDGE_RESOLUTION_RAD = 0.02
+# The thumb's RRT* steers at most this far per step (its box is about 2.3 rad across).
+THUMB_STEP_RAD = 0.25
+
+
+@dataclass(frozen=True)
+class JobParams:
+    """What a finger job needs from the settings (picklable, small)."""
+
+    touch_tolerance_m: float
+    clearance_margin_m: float
+    weights: ScoringWeights
+    rrt: RRTStarSettings
+    preshape_backoff_rad: float
+    thumb_roll_steps: int
+    thumb_pitch_steps: int
+    max_candidates: int
+
+
+@dataclass(frozen=True)
+class FingerJob:
+    finger: str
+    problem: GraspProblem
+    q_start: np.ndarray
+    params: JobParams
+    budget_s: float
+    seed: int = 0
+
+
+@dataclass(frozen=True, eq=False)
+class Candidate:
+    """One way the finger can take part: its joints at the touch (q_grasp, 7 actuated, only
+    this finger's differing from the posture) and at its pre-shape, the stop, eq. 17."""
+
+    finger: str
+    q_grasp: np.ndarray
+    q_preshape: np.ndarray
+    stop: Stop
+    score: float
+    terms: dict[str, float]
+    path: np.ndarray | None = None  # thumb: (k, 3) joint path from its start to q_preshape
+
+
+@dataclass(frozen=True, eq=False)
+class FingerOutcome:
+    """A job's answer: candidates best first (empty when the finger cannot touch; `note` says
+    why), how long it took, whether its budget ran out before it was done."""
+
+    finger: str
+    candidates: tuple[Candidate, ...]
+    elapsed_ms: float
+    late: bool
+    note: str = ""
+
+
+@dataclass
+class WorkerState:
+    """What a worker keeps between jobs: the model, the probes, the last problem's scenes."""
+
+    model: HandModel
+    probes: dict[str, FingerProbes]
+    world_key: str = ""
+    world: ContactWorld | None = None
+
+    def world_for(self, problem: GraspProblem) -> ContactWorld:
+        if self.world is None or self.world_key != problem.key:
+            self.world = problem.contact_world(self.model)
+            self.world_key = problem.key
+        return self.world
+
+
+def worker_state(model: HandModel) -> WorkerState:
+    return WorkerState(model, {f: finger_probes(model, f) for f in model.fingers})
+
+
+def warm_worker(
+    urdf: Path | str, side: str, warm_centre: tuple[float, float, float] | None = None
+) -> WorkerState:
+    """The pool initializer: the hand model, its probes and its IK tables, loaded once; with
+    `warm_centre` (hand frame) it also plans every finger once on a cylinder there, so that
+    the first real plan does not pay for first calls (measured: a cold worker's first thumb
+    job took 40 ms against 10 ms warm)."""
+    model = HandModel.from_urdf(urdf, side)
+    ik.prepare(model)
+    state = worker_state(model)
+    if warm_centre is not None:
+        problem = warm_up_problem(np.asarray(warm_centre, dtype=np.float64))
+        params = JobParams(
+            touch_tolerance_m=0.003,
+            clearance_margin_m=0.005,
+            weights=ScoringWeights(alpha=100.0, beta=0.5, gamma=1.0, w_theta=0.0),
+            rrt=RRTStarSettings(goal_bias=0.1, step_m=0.01, rewire_k=10, max_nodes=50, seed=0),
+            preshape_backoff_rad=0.35,
+            thumb_roll_steps=3,
+            thumb_pitch_steps=2,
+            max_candidates=2,
+        )
+        for finger in (THUMB, *CURL_FINGERS):
+            run_finger_job(state, FingerJob(finger, problem, model.neutral(), params, 1.0))
+    return state
+
+
+def warm_up_problem(centre: np.ndarray) -> GraspProblem:
+    """A 28 mm-radius, 120 mm cylinder standing along hand y at `centre`, seen whole."""
+    from perception.bvh import BVH
+    from perception.types import Primitive
+
+    axes = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+    prim = Primitive("cylinder", centre, axes, {"radius_m": 0.028, "height_m": 0.12}, 0.0)
+    from planning.fallback import primitive_surface
+
+    points, normals = primitive_surface(prim, 0.006)
+    return GraspProblem(
+        key="warm-up",
+        points=readonly(points),
+        normals=readonly(normals),
+        bvh=BVH.build(points, 16),
+        primitive=prim,
+        obstacles=(),
+        plane=None,
+        camera_origin=readonly(centre + np.array([0.2, 0.0, 0.0])),
+        grasp_T_hand=readonly(np.eye(4)),
+        leaf_size=16,
+        point_radius_m=0.0015,
+    )
+
+
+def run_finger_job(
+    state: WorkerState, job: FingerJob, clock: Callable[[], float] = time.perf_counter
+) -> FingerOutcome:
+    """Plan one finger (module docstring)."""
+    t0 = clock()
+    deadline = t0 + job.budget_s
+    world = state.world_for(job.problem)
+    if job.finger == THUMB:
+        cands, late, note = _thumb(state, job, world, deadline, clock)
+    elif job.finger in CURL_FINGERS:
+        cands, note = _curl(state, job, world)
+        late = clock() > deadline
+    else:
+        raise ValueError(f"unknown finger {job.finger!r}")
+    return FingerOutcome(job.finger, tuple(cands), (clock() - t0) * 1e3, late, note)
+
+
+def _score(job: FingerJob, stops: list[Stop], q_pre: list[np.ndarray]) -> list[Candidate]:
+    """Eq. 17 for touching stops: d_min from the finger's contact point to the perceived
+    points, phi from the contact normal and the contact point's motion, kappa from the camera
+    ray and the finger's clearance to the environment."""
+    if not stops:
+        return []
+    p = job.problem
+    terms = score_candidates(
+        np.array([s.probe_hand for s in stops]),
+        np.array([s.approach_hand for s in stops]),
+        p.bvh,
+        p.normals,
+        p.camera_origin,
+        [],
+        np.array([s.env_gap_m for s in stops]),
+        job.params.weights,
+        job.params.clearance_margin_m,
+    )
+    out = []
+    for i, (s, qp) in enumerate(zip(stops, q_pre, strict=True)):
+        row = {f.name: float(getattr(terms, f.name)[i]) for f in fields(terms)}
+        row.pop("nearest_index")
+        out.append(Candidate(s.finger, s.q_act, readonly(qp), s, float(terms.score[i]), row))
+    out.sort(key=lambda c: (-c.score, c.stop.gap_m))
+    return out
+
+
+def _preshape(model: HandModel, q: np.ndarray, joint: int, backoff: float) -> np.ndarray:
+    out = np.array(q, dtype=np.float64)
+    out[joint] = max(float(model.lower_act[joint]), out[joint] - backoff)
+    return out
+
+
+def _curl(state: WorkerState, job: FingerJob, world: ContactWorld) -> tuple[list[Candidate], str]:
+    model = state.model
+    (j,) = model.fingers[job.finger].actuated_index
+    posture = np.array(job.q_start, dtype=np.float64)
+    posture[j] = model.lower_act[j]
+    (stop,) = sweep(
+        model,
+        state.probes[job.finger],
+        posture[None],
+        j,
+        world,
+        job.problem.normal_at,
+        job.params.touch_tolerance_m,
+    )
+    if stop is None:
+        return [], "its links touch something even fully open"
+    if not stop.touched:
+        if stop.blocked_by == "environment":
+            return [], "it meets an obstacle or the table before the object"
+        return [], f"it closes fully without reaching the object ({stop.gap_m * 1e3:.0f} mm short)"
+    q_pre = _preshape(model, stop.q_act, j, job.params.preshape_backoff_rad)
+    return _score(job, [stop], [q_pre]), ""
+
+
+def thumb_postures(model: HandModel, q_start: np.ndarray, roll_steps: int, pitch_steps: int):
+    """The grid of thumb postures (roll x pitch, yaw open), other joints as q_start."""
+    rolls = np.linspace(model.lower_act[0], model.upper_act[0], roll_steps)
+    pitches = np.linspace(model.lower_act[2], model.upper_act[2], pitch_steps)
+    grid = np.tile(np.asarray(q_start, dtype=np.float64), (roll_steps * pitch_steps, 1))
+    grid[:, 0] = np.repeat(rolls, pitch_steps)
+    grid[:, 2] = np.tile(pitches, roll_steps)
+    grid[:, THUMB_CLOSING_JOINT] = model.lower_act[THUMB_CLOSING_JOINT]
+    return grid
+
+
+def thumb_valid(
+    model: HandModel, probes: FingerProbes, world: ContactWorld, q_template: np.ndarray
+) -> Callable[[np.ndarray], np.ndarray]:
+    """(m, 3) thumb joints -> (m,) True where no thumb link touches the target or the
+    environment (the other joints as q_template)."""
+    idx = np.array(model.fingers[THUMB].actuated_index)
+
+    def valid(states: np.ndarray) -> np.ndarray:
+        states = np.atleast_2d(states)
+        qs = np.tile(q_template, (len(states), 1))
+        qs[:, idx] = states
+        pts = probe_points(model, probes, qs)
+        return (world.target_gaps(pts, probes.radius) > 0.0) & (
+            world.environment_gaps(pts, probes.radius) > 0.0
+        )
+
+    return valid
+
+
+def thumb_path(
+    model: HandModel,
+    probes: FingerProbes,
+    world: ContactWorld,
+    q_start: np.ndarray,
+    q_goal: np.ndarray,
+    rrt: RRTStarSettings,
+    budget_s: float,
+    seed: int,
+    clock: Callable[[], float] = time.perf_counter,
+) -> tuple[np.ndarray | None, str]:
+    """A collision-free thumb path (k, 3) from q_start's thumb joints to q_goal's: the direct
+    segment when it is free, else RRT* within budget_s; (None, why) when there is none."""
+    idx = np.array(model.fingers[THUMB].actuated_index)
+    start, goal = np.asarray(q_start)[idx], np.asarray(q_goal)[idx]
+    valid = thumb_valid(model, probes, world, np.asarray(q_start, dtype=np.float64))
+    edges = interpolating_edges_valid(valid, THUMB_EDGE_RESOLUTION_RAD)
+    if not valid(start[None])[0]:
+        return None, "the thumb touches something at its current joints"
+    if edges(start[None], goal[None])[0]:
+        return np.stack([start, goal]), ""
+    if budget_s <= 0.0:
+        return None, "no time left for the thumb's RRT*"
+    problem = RRTStarProblem(
+        start=start,
+        lower=model.lower_act[idx],
+        upper=model.upper_act[idx],
+        state_valid=valid,
+        goal=goal,
+        edges_valid=edges,
+    )
+    settings = dataclasses.replace(rrt, step_m=max(rrt.step_m, THUMB_STEP_RAD), seed=seed)
+    result = plan(problem, settings, budget_s=budget_s, clock=clock)
+    if not result.solved or result.path is None:
+        return None, f"RRT* found no thumb path ({result.reason})"
+    return np.array(result.path), ""
+
+
+def _thumb(
+    state: WorkerState,
+    job: FingerJob,
+    world: ContactWorld,
+    deadline: float,
+    clock: Callable[[], float],
+) -> tuple[list[Candidate], bool, str]:
+    model, prm = state.model, job.params
+    probes = state.probes[THUMB]
+    postures = thumb_postures(model, job.q_start, prm.thumb_roll_steps, prm.thumb_pitch_steps)
+    stops = sweep(
+        model,
+        probes,
+        postures,
+        THUMB_CLOSING_JOINT,
+        world,
+        job.problem.normal_at,
+        prm.touch_tolerance_m,
+        coarse_samples=24,
+    )
+    touching = [s for s in stops if s is not None and s.touched]
+    if not touching:
+        blocked = sum(s is None for s in stops)
+        return (
+            [],
+            clock() > deadline,
+            (f"no thumb posture lands on the object ({blocked} of {len(stops)} start in contact)"),
+        )
+    q_pre = [
+        _preshape(model, s.q_act, THUMB_CLOSING_JOINT, prm.preshape_backoff_rad) for s in touching
+    ]
+    ranked = _score(job, touching, q_pre)[: prm.max_candidates]
+    # Paths for the best candidates while time lasts; the selection uses only those with one.
+    out: list[Candidate] = []
+    notes: list[str] = []
+    late = False
+    for k, cand in enumerate(ranked):
+        left = deadline - clock()
+        if left <= 0.0:
+            late = True
+            break
+        # One candidate's RRT* may not eat the whole budget: the next may have a direct path.
+        share = left if k == len(ranked) - 1 else min(left, 0.4 * job.budget_s)
+        path, why = thumb_path(
+            model, probes, world, job.q_start, cand.q_preshape, prm.rrt, share, job.seed + k, clock
+        )
+        if path is None:
+            notes.append(why)
+            continue
+        out.append(dataclasses.replace(cand, path=readonly(path)))
+    note = "" if out else "; ".join(dict.fromkeys(notes)) or "no time for a thumb path"
+    return out, late, note

@@ -1,0 +1,718 @@
+"""The grasp planner: a scene model and the hand's joints in, a `GraspPlan` or a typed
+`PlanFailure` out (`planning.grasp_types`).
+
+The flow, each stage timed:
+
+1. **Wrist goal** (`planning.wrist.grasp_pose`): the hand pose that puts the object in the grasp
+   region. With the wrist `fixed` (a worn prosthesis: the person holds the arm) the fingers are
+   planned from where the hand is, and an object farther than `reach_tolerance_m` from that pose
+   is `OutOfReach`, with the offset that would make it reachable. With the wrist `planned` the
+   fingers are planned in the grasp frame and the wrist's path there comes last (step 5).
+2. **Per-finger planning** (`planning.finger_jobs`): one job per finger, each with its own
+   deadline, in the pool's spawned workers (or inline without a pool). A finger whose job
+   crashed, hung or raised is re-planned here against the fitted primitive (the shape-based
+   fallback for that finger), and the plan says so.
+3. **Whole-hand selection**: the thumb's candidates in eq. 17 order, kept only when their
+   contact normal opposes the curl fingers' mean contact normal within
+   `opposition_max_angle_deg` (a grasp needs its thumb against its fingers); then the
+   inter-finger separation heuristic (contacts at least `finger_separation_m` apart) and a
+   consistency pass with FCL on the whole hand (self-collision; no link in anything but the
+   touching fingers on the target; the pre-shape free; the trajectories' sampled states free).
+   A conflict drops the curl finger involved (it stays open) while enough remain, else the
+   next thumb candidate is tried: constrained re-sampling, at most `max_combinations` sets.
+4. **Fallback**: no consistent set in budget, or relaxation level 2 (fallback first): the
+   shape-based power or precision grasp of `planning.fallback`, checked the same way.
+5. **Trajectories** (Ruckig, rest-to-rest segments, no intermediate waypoints of Ruckig's own):
+   start -> the thumb's path -> pre-shape, and pre-shape -> grasp; then, for a planned wrist,
+   the wrist path to the pre-grasp and grasp poses with the hand in its pre-shape
+   (`planning.wrist.plan_wrist_path`).
+
+Budgets: the fingers share `budgets.finger_plan_ms` each and the plan `budgets.hand_plan_ms`
+(plus `wrist_plan_ms` for a planned wrist); a plan with nothing usable when its budget is spent
+is `PlanningTimeout`.
+
+Not thread-safe (one hand model); one planner per process.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from config.schema import PlanningSettings
+from perception.types import Primitive, SceneModel
+from planning.collision import PALM, TARGET, TARGET_PRIMITIVE, CollisionScene, plane_to_hand
+from planning.fallback import FallbackGrasp, fallback_grasp, primitive_problem
+from planning.finger_jobs import (
+    CURL_FINGERS,
+    THUMB,
+    Candidate,
+    FingerJob,
+    FingerOutcome,
+    JobParams,
+    run_finger_job,
+    worker_state,
+)
+from planning.grasp_problem import GraspProblem, conservative_primitive, problem_from_scene
+from planning.grasp_types import (
+    FingerPlan,
+    GraspPlan,
+    NoFeasibleGrasp,
+    NoObjectModel,
+    OutOfReach,
+    PlanFailure,
+    PlanningTimeout,
+    PlanRequest,
+    PlanResult,
+    readonly,
+)
+from planning.hand_model import HandModel
+from planning.pool import WorkerPool
+from planning.trajectory import JointTrajectory, TrajectoryError, plan_segments
+from planning.wrist import grasp_pose, palm_front_x, plan_wrist_path
+
+DEFAULT_REQUEST = PlanRequest()
+FINGER_ORDER = (THUMB, *CURL_FINGERS)  # the thumb's job is the longest: it goes first
+_TRAJECTORY_CHECKS = 12  # sampled states per trajectory in the consistency pass
+_TARGET_PARTS = frozenset({TARGET, TARGET_PRIMITIVE})
+
+JobFn = Callable[..., FingerOutcome]
+"""(state, job[, clock]) -> outcome: `run_finger_job` or a stand-in with its signature. The
+pool calls it as (state, job) in a worker; inline it also gets the planner's clock."""
+
+
+@dataclass(frozen=True)
+class _Tolerances:
+    """The selection's bounds at one relaxation level."""
+
+    touch_m: float
+    separation_m: float
+    min_curl: int
+    opposition_cos: float
+    reach_m: float
+    roll_steps: int
+    pitch_steps: int
+
+
+def tolerances(settings: PlanningSettings, relaxation: int) -> _Tolerances:
+    g = settings.params.grasp
+    s = g.relaxed_scale if relaxation >= 1 else 1.0
+    angle = min(math.radians(g.opposition_max_angle_deg) * s, math.pi / 2)
+    return _Tolerances(
+        touch_m=g.touch_tolerance_m * s,
+        separation_m=settings.params.finger_separation_m / s,
+        min_curl=max(1, g.min_curl_contacts - (1 if relaxation >= 1 else 0)),
+        opposition_cos=math.cos(angle),
+        reach_m=g.reach_tolerance_m * s,
+        roll_steps=max(1, round(g.thumb_roll_steps * s)),
+        pitch_steps=max(1, round(g.thumb_pitch_steps * s)),
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class _Choice:
+    """A consistent set: the candidate per finger (None: open), its kind, the joint targets."""
+
+    mode: str
+    chosen: Mapping[str, Candidate | None]
+    sources: Mapping[str, str]
+    q_preshape: np.ndarray
+    q_grasp: np.ndarray
+    preshape_trajectory: JointTrajectory
+    close_trajectory: JointTrajectory
+    waypoints: np.ndarray
+    notes: tuple[str, ...]
+
+
+class GraspPlanner:
+    """Plans grasps for one hand (`plan`). With a `pool` (a `WorkerPool` whose initializer is
+    `planning.finger_jobs.warm_worker`) the fingers run in parallel in its workers; without
+    one, inline. `job_fn` is the finger job (replaceable to test crashes and hangs).
+    leaf_size and point_radius_m describe perception's output: its BVH leaf size and half its
+    voxel size (`perception.bvh_leaf_size`, `perception.voxel_size_m / 2`)."""
+
+    def __init__(
+        self,
+        settings: PlanningSettings,
+        *,
+        model: HandModel | None = None,
+        pool: WorkerPool | None = None,
+        job_fn: JobFn = run_finger_job,
+        clock: Callable[[], float] = time.perf_counter,
+        leaf_size: int = 16,
+        point_radius_m: float = 0.0,
+    ) -> None:
+        self.settings = settings
+        self.model = model or HandModel.from_urdf(settings.hand.urdf, settings.hand.side)
+        self._state = worker_state(self.model)
+        self._pool = pool
+        self._job_fn = job_fn
+        self._clock = clock
+        self._leaf_size = int(leaf_size)
+        self._palm_front_x = palm_front_x(self.model)
+        self._point_radius_m = float(point_radius_m)
+        self._approach = False  # the request's wrist moves (set per plan)
+
+    # --- the whole plan --------------------------------------------------------------------
+
+    def plan(
+        self,
+        scene: SceneModel | None,
+        q_start: np.ndarray,
+        request: PlanRequest = DEFAULT_REQUEST,
+    ) -> PlanResult:
+        """Plan a grasp of the scene's target from the hand's current joints q_start (7,
+        `config.o7.ACTUATED_JOINTS` order). Raises ValueError for a malformed q_start (wrong
+        shape, NaN, outside the joint limits); every other problem is a PlanFailure."""
+        t0 = self._clock()
+        timings: dict[str, float] = {}
+        q0 = self._checked_start(q_start)
+        if scene is None or scene.target is None:
+            failure = None if scene is None or scene.failure is None else scene.failure.value
+            why = "no scene model" if scene is None else (scene.reason or "no target found")
+            return NoObjectModel(
+                f"nothing to grasp: {why}; point the camera at the object and try again",
+                {"total": 0.0},
+                perception_failure=failure,
+            )
+        s = self.settings
+        tol = tolerances(s, request.relaxation)
+        self._approach = request.wrist == "planned"
+        budget_s = (
+            s.budgets.hand_plan_ms
+            + (s.budgets.wrist_plan_ms if request.wrist == "planned" else 0.0)
+        ) / 1e3
+        deadline = t0 + budget_s
+
+        def mark(stage: str, since: float) -> float:
+            now = self._clock()
+            timings[stage] = (now - since) * 1e3
+            return now
+
+        plane_hand = None
+        if scene.support_plane_cam is not None:
+            plane_hand = plane_to_hand(scene.support_plane_cam, scene.hand_T_cam)
+        # The grasp pose is chosen for the envelope the fingers must respect, so that a box
+        # deeper than perception's prior guessed cannot end up inside the palm.
+        envelope = conservative_primitive(
+            scene.target.primitive_hand,
+            scene.hand_T_cam[:3, 3],
+            self._grow_m(scene.target.primitive_hand),
+            s.params.grasp.unseen_depth_m,
+            None,
+        )
+        target = dataclasses.replace(
+            scene.target,
+            primitive_hand=envelope,
+            centre_hand=envelope.centre if envelope.kind != "none" else scene.target.centre_hand,
+        )
+        goal = grasp_pose(target, plane_hand, self.model, s.workspace, s.params.wrist)
+        t = mark("grasp_pose", t0)
+        if request.wrist == "fixed":
+            # Translation only: a fixed wrist cannot turn, so the fingers try from this
+            # orientation, and the offset is where the object's centre should be.
+            R = np.asarray(goal.hand_T_grasp)[:3, :3]
+            centre = np.asarray(target.centre_hand)
+            wanted = R.T @ (centre - np.asarray(goal.offset_m))
+            offset = centre - wanted
+            distance = float(np.linalg.norm(offset))
+            if distance > tol.reach_m:
+                timings["total"] = (self._clock() - t0) * 1e3
+                mm = ", ".join(f"{v * 1e3:+.0f}" for v in offset)
+                return OutOfReach(
+                    f"the object is {distance * 1e3:.0f} mm from where this hand can grasp it "
+                    f"(tolerance {tol.reach_m * 1e3:.0f} mm): move the hand by ({mm}) mm in its "
+                    "own frame, or plan with the wrist",
+                    timings,
+                    offset_m=(float(offset[0]), float(offset[1]), float(offset[2])),
+                    distance_m=distance,
+                )
+            hand_T_grasp = np.eye(4)
+            hand_T_pregrasp = np.eye(4)
+            problem = self._problem(scene, None)
+        else:
+            hand_T_grasp = np.asarray(goal.hand_T_grasp)
+            hand_T_pregrasp = np.asarray(goal.hand_T_pregrasp)
+            problem = self._problem(scene, np.linalg.inv(hand_T_grasp))
+        t = mark("problem", t)
+
+        params = JobParams(
+            touch_tolerance_m=tol.touch_m,
+            clearance_margin_m=s.params.clearance_margin_m,
+            weights=s.params.scoring,
+            rrt=s.params.rrt,
+            preshape_backoff_rad=s.params.grasp.preshape_backoff_rad,
+            thumb_roll_steps=tol.roll_steps,
+            thumb_pitch_steps=tol.pitch_steps,
+            max_candidates=s.params.candidates_per_finger,
+        )
+        base_job = FingerJob(
+            THUMB, problem, q0, params, s.budgets.finger_plan_ms / 1e3, request.seed
+        )
+        grasp_scene = problem.collision_scene(self.model)
+        t = mark("collision_scene", t)
+
+        choice: _Choice | None = None
+        reasons: dict[str, str] = {}
+        notes: list[str] = []
+        if request.relaxation >= 2:
+            notes.append("relaxation 2: the shape-based fallback first")
+            choice = self._fallback(base_job, problem, grasp_scene, q0, tol, notes)
+            t = mark("fallback", t)
+        if choice is None:
+            outcomes, failed = self._run_fingers(base_job, deadline)
+            for f, o in outcomes.items():
+                timings[f"finger_{f}"] = o.elapsed_ms
+                if not o.candidates:
+                    reasons[f] = o.note
+                elif o.late:
+                    notes.append(f"{f}: out of time, best so far used")
+            t = mark("fingers", t)
+            for f, why in failed.items():
+                reasons[f] = why
+                notes.append(f"{f}: {why}; planned against the fitted primitive instead")
+            outcomes.update(self._refill(base_job, problem, failed))
+            choice = self._select(outcomes, grasp_scene, q0, tol, failed, notes)
+            t = mark("selection", t)
+        if choice is None and request.relaxation < 2:
+            if self._clock() > deadline:
+                timings["total"] = (self._clock() - t0) * 1e3
+                return PlanningTimeout(
+                    "the fingers' plans and the fallback did not fit in the planning budget: "
+                    "retry, or raise budgets.hand_plan_ms",
+                    timings,
+                    stage="fingers",
+                    budget_ms=budget_s * 1e3,
+                    elapsed_ms=timings["total"],
+                )
+            notes.append("no consistent set of finger contacts: shape-based fallback")
+            choice = self._fallback(base_job, problem, grasp_scene, q0, tol, notes)
+            t = mark("fallback", t)
+        if choice is None:
+            timings["total"] = (self._clock() - t0) * 1e3
+            detail = "; ".join(f"{f}: {r}" for f, r in reasons.items() if r)
+            return NoFeasibleGrasp(
+                "no collision-free grasp with the thumb against the fingers was found, the "
+                f"shape-based fallback included ({detail or 'every set conflicted'}): move the "
+                "hand or the object and try again",
+                timings,
+                finger_reasons=reasons,
+            )
+
+        wrist_path = np.eye(4)[None]
+        if request.wrist == "planned":
+            here = problem_from_scene(
+                scene, self._leaf_size, None, self._point_radius_m
+            ).collision_scene(self.model)
+            bad = self._trajectory_conflict(choice.preshape_trajectory, here, {})
+            if bad:
+                timings["total"] = (self._clock() - t0) * 1e3
+                return NoFeasibleGrasp(
+                    f"the pre-shape motion would hit something where the hand is now ({bad}): "
+                    "move the hand away from the object and try again",
+                    timings,
+                    finger_reasons=reasons,
+                )
+            left = max(deadline - self._clock(), 1e-3)
+            wplan = plan_wrist_path(
+                here,
+                choice.q_preshape,
+                goal,
+                plane_hand,
+                s.params.wrist,
+                s.params.rrt,
+                budget_s=min(left, s.budgets.wrist_plan_ms / 1e3),
+                seed=request.seed,
+                clock=self._clock,
+            )
+            t = mark("wrist", t)
+            if not wplan.solved:
+                timings["total"] = (self._clock() - t0) * 1e3
+                if "budget" in wplan.reason or "nodes" in wplan.reason:
+                    return PlanningTimeout(
+                        wplan.reason,
+                        timings,
+                        stage="wrist",
+                        budget_ms=budget_s * 1e3,
+                        elapsed_ms=timings["total"],
+                    )
+                return NoFeasibleGrasp(wplan.reason, timings, finger_reasons=reasons)
+            wrist_path = np.asarray(wplan.poses)
+
+        fingers = self._finger_plans(choice, problem, tol.touch_m)
+        timings["total"] = (self._clock() - t0) * 1e3
+        return GraspPlan(
+            mode=choice.mode,  # type: ignore[arg-type]
+            wrist=request.wrist,
+            hand_T_grasp=readonly(hand_T_grasp),
+            hand_T_pregrasp=readonly(hand_T_pregrasp),
+            wrist_path=readonly(wrist_path),
+            q_start=readonly(q0),
+            q_preshape=choice.q_preshape,
+            q_grasp=choice.q_grasp,
+            fingers=fingers,
+            thumb_path=readonly(choice.waypoints),
+            preshape_trajectory=choice.preshape_trajectory,
+            close_trajectory=choice.close_trajectory,
+            timings_ms={k: round(v, 3) for k, v in timings.items()},
+            relaxation=request.relaxation,
+            notes=tuple(dict.fromkeys(notes + list(choice.notes))),
+        )
+
+    # --- stages ----------------------------------------------------------------------------
+
+    def _grow_m(self, primitive: Primitive) -> float:
+        """How much the primitive's surfaces grow for the fingers: a box's extents come from
+        its extreme points (voxel centres, up to half a voxel inside its faces), a round
+        shape's radius from a least-squares fit, unbiased to within its residual."""
+        if primitive.kind == "box":
+            return self._point_radius_m
+        rms = float(primitive.rms_m)
+        return min(self._point_radius_m, rms) if math.isfinite(rms) else self._point_radius_m
+
+    def _problem(self, scene: SceneModel, grasp_T_hand: np.ndarray | None) -> GraspProblem:
+        assert scene.target is not None
+        return problem_from_scene(
+            scene,
+            self._leaf_size,
+            grasp_T_hand,
+            self._point_radius_m,
+            grow_m=self._grow_m(scene.target.primitive_hand),
+            unseen_depth_m=self.settings.params.grasp.unseen_depth_m,
+            palm_limit_x=self._palm_front_x,
+        )
+
+    def _checked_start(self, q_start: np.ndarray) -> np.ndarray:
+        q = np.asarray(q_start, dtype=np.float64)
+        n = len(self.model.lower_act)
+        if q.shape != (n,) or not np.all(np.isfinite(q)):
+            raise ValueError(f"q_start must be {n} finite joint angles, got {q_start!r}")
+        if not self.model.within_limits(q, tol=1e-6):
+            raise ValueError(f"q_start {q.round(4).tolist()} is outside the joint limits")
+        return self.model.clamp(q)
+
+    def _run_fingers(
+        self, base_job: FingerJob, deadline: float
+    ) -> tuple[dict[str, FingerOutcome], dict[str, str]]:
+        """Every finger's job; the failed ones (crash, hang, error) are named with why."""
+        jobs = [dataclasses.replace(base_job, finger=f) for f in FINGER_ORDER]
+        outcomes: dict[str, FingerOutcome] = {}
+        failed: dict[str, str] = {}
+        if self._pool is None:
+            for job in jobs:
+                try:
+                    outcomes[job.finger] = self._job_fn(self._state, job, self._clock)
+                except Exception as exc:  # a job's bug must not take the plan down
+                    failed[job.finger] = f"its job raised {type(exc).__name__}: {exc}"
+            return outcomes, failed
+        grace = self.settings.params.grasp.job_grace_ms / 1e3
+        handles = [
+            self._pool.submit(self._job_fn, job, deadline_s=job.budget_s + grace) for job in jobs
+        ]
+        left = max(deadline - self._clock(), 1e-3)
+        for job, result in zip(jobs, self._pool.gather(handles, left), strict=True):
+            if result.status == "ok":
+                outcomes[job.finger] = result.value
+            else:
+                last = (result.error.strip().splitlines() or [""])[-1]
+                failed[job.finger] = f"its planning worker ended {result.status} ({last[:160]})"
+        return outcomes, failed
+
+    def _refill(
+        self, base_job: FingerJob, problem: GraspProblem, failed: Mapping[str, str]
+    ) -> dict[str, FingerOutcome]:
+        """Failed fingers re-planned inline against the primitive (the per-finger fallback)."""
+        if not failed:
+            return {}
+        prim = primitive_problem(problem)
+        out = {}
+        for f in failed:
+            job = dataclasses.replace(base_job, finger=f, problem=prim)
+            out[f] = run_finger_job(self._state, job, self._clock)
+        return out
+
+    def _select(
+        self,
+        outcomes: Mapping[str, FingerOutcome],
+        scene: CollisionScene,
+        q0: np.ndarray,
+        tol: _Tolerances,
+        fallback_fingers: Mapping[str, str],
+        notes: list[str],
+    ) -> _Choice | None:
+        """Constrained re-sampling over the thumb's candidates (module docstring, step 3)."""
+        curl = {
+            f: outcomes[f].candidates[0]
+            for f in CURL_FINGERS
+            if f in outcomes and outcomes[f].candidates
+        }
+        thumb = outcomes.get(THUMB)
+        if thumb is None or not thumb.candidates or len(curl) < tol.min_curl:
+            return None
+        mean_n = np.mean([c.stop.normal_hand for c in curl.values()], axis=0)
+        mean_n /= max(float(np.linalg.norm(mean_n)), 1e-12)
+        opposed = [
+            c for c in thumb.candidates if float(-c.stop.normal_hand @ mean_n) >= tol.opposition_cos
+        ]
+        if not opposed:
+            notes.append("no thumb contact opposes the fingers' contacts")
+            return None
+        budget = self.settings.params.grasp.max_combinations
+        tried = 0
+        for th in opposed:
+            fingers = dict(curl)
+            while tried < budget and len(fingers) >= tol.min_curl:
+                tried += 1
+                chosen: dict[str, Candidate | None] = {THUMB: th, **fingers}
+                for f in CURL_FINGERS:
+                    chosen.setdefault(f, None)
+                sources = {
+                    f: ("fallback" if f in fallback_fingers else "sweep") if c else "open"
+                    for f, c in chosen.items()
+                }
+                culprit, choice = self._check(chosen, sources, "planned", scene, q0, tol)
+                if choice is not None:
+                    dropped = [f for f in CURL_FINGERS if chosen[f] is None and f in curl]
+                    extra = (f"{', '.join(dropped)} left open (conflict)",) if dropped else ()
+                    return _with_notes(choice, extra)
+                if culprit == THUMB or culprit is None:
+                    break
+                del fingers[culprit]
+            if tried >= budget:
+                notes.append(f"re-sampling stopped after {budget} sets")
+                break
+        return None
+
+    def _fallback(
+        self,
+        base_job: FingerJob,
+        problem: GraspProblem,
+        scene: CollisionScene,
+        q0: np.ndarray,
+        tol: _Tolerances,
+        notes: list[str],
+    ) -> _Choice | None:
+        s = self.settings
+        fb: FallbackGrasp = fallback_grasp(
+            self._state,
+            base_job,
+            problem,
+            s.params.grasp.precision_max_extent_m,
+            s.params.ik,
+            s.budgets.ik_ms,
+            s.hand.fingertip_radius_m,
+        )
+        notes.extend(fb.notes)
+        chosen = dict(fb.chosen)
+        used = [f for f in CURL_FINGERS if chosen.get(f) is not None]
+        if chosen.get(THUMB) is None or not used:
+            return None
+        while True:
+            sources = {f: "fallback" if c else "open" for f, c in chosen.items()}
+            culprit, choice = self._check(
+                chosen, sources, fb.kind, scene, q0, tol, separation=False
+            )
+            if choice is not None:
+                return choice
+            if culprit in (None, THUMB):
+                return None
+            chosen[culprit] = None
+            if not any(chosen.get(f) for f in CURL_FINGERS):
+                return None
+
+    # --- consistency -----------------------------------------------------------------------
+
+    def _finger_of(self, link: str) -> str | None:
+        for f, chain in self.model.fingers.items():
+            if link in chain.links:
+                return f
+        return None
+
+    def _check(
+        self,
+        chosen: Mapping[str, Candidate | None],
+        sources: Mapping[str, str],
+        mode: str,
+        scene: CollisionScene,
+        q0: np.ndarray,
+        tol: _Tolerances,
+        *,
+        separation: bool = True,
+    ) -> tuple[str | None, _Choice | None]:
+        """(None, choice) when the set is consistent; else (the finger to change, None)."""
+        used = {f: c for f, c in chosen.items() if c is not None}
+        score = {f: c.score if np.isfinite(c.score) else -np.inf for f, c in used.items()}
+        if separation:
+            names = list(used)
+            for i, a in enumerate(names):
+                for b in names[i + 1 :]:
+                    d = float(np.linalg.norm(used[a].stop.contact_hand - used[b].stop.contact_hand))
+                    if d < tol.separation_m:
+                        return _lower(a, b, score), None
+        q_grasp, q_pre = self._compose(chosen, q0)
+        touching = {f for f, c in used.items() if c.stop.touched}
+        for q, allowed in ((q_grasp, touching), (q_pre, set())):
+            culprit = self._conflict_at(q, scene, allowed, score)
+            if culprit is not None:
+                return culprit, None
+        thumb = used[THUMB]
+        try:
+            pre_traj, waypoints = self._preshape_trajectory(q0, q_pre, thumb)
+            close_traj = self._trajectory(q_pre, [q_grasp])
+        except TrajectoryError:
+            return THUMB, None
+        for traj, allowed in ((pre_traj, set()), (close_traj, touching)):
+            bad = self._trajectory_conflict(
+                traj, scene, {f: score.get(f, -np.inf) for f in allowed}
+            )
+            if bad:
+                culprit = bad[0]
+                return (culprit if culprit in used else THUMB), None
+        return None, _Choice(
+            mode,
+            dict(chosen),
+            dict(sources),
+            readonly(q_pre),
+            readonly(q_grasp),
+            pre_traj,
+            close_traj,
+            waypoints,
+            (),
+        )
+
+    def _conflict_at(
+        self, q: np.ndarray, scene: CollisionScene, touching: set[str], score: Mapping[str, float]
+    ) -> str | None:
+        """The finger to change for a collision at q (None: free). The touching fingers' links
+        may meet the target; nothing may meet anything else; no two fingers may meet."""
+        for a, b in scene.self_collision(q):
+            fa, fb = self._finger_of(a), self._finger_of(b)
+            if fa is None or fb is None:  # a finger against the palm
+                return THUMB if THUMB in (fa, fb) else (fa or fb)
+            return _lower(fa, fb, score)
+        for link, part in scene.hand_collides(q, distance=False).pairs:
+            f = self._finger_of(link)
+            if part in _TARGET_PARTS and f in touching:
+                continue
+            if link == PALM or f is None:
+                return THUMB
+            return f
+        return None
+
+    def _trajectory_conflict(
+        self, traj: JointTrajectory, scene: CollisionScene, touching: Mapping[str, float]
+    ) -> tuple[str, ...]:
+        """The fingers in conflict at sampled states of traj (empty: none)."""
+        for t in np.linspace(0.0, traj.duration_s, _TRAJECTORY_CHECKS):
+            q, _, _ = traj.sample(float(t))
+            culprit = self._conflict_at(self.model.clamp(q), scene, set(touching), touching)
+            if culprit is not None:
+                return (culprit,)
+        return ()
+
+    def _compose(
+        self, chosen: Mapping[str, Candidate | None], q0: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """q_grasp and q_preshape: each finger's own joints from its candidate; an unused
+        finger open (its lower limits) in both. When the wrist moves, the pre-shape is the
+        approach shape instead: every closing joint open (the thumb in its posture), since a
+        thumb already curled round the object's far side would sweep through it as the hand
+        comes in; the closing sweeps start open, so closing from there is free."""
+        q_grasp = np.array(q0, dtype=np.float64)
+        q_pre = np.array(q0, dtype=np.float64)
+        for f in FINGER_ORDER:
+            idx = list(self.model.fingers[f].actuated_index)
+            c = chosen.get(f)
+            if c is None:
+                q_grasp[idx] = self.model.lower_act[idx]
+                q_pre[idx] = self.model.lower_act[idx]
+            else:
+                q_grasp[idx] = c.q_grasp[idx]
+                q_pre[idx] = c.q_preshape[idx]
+                if self._approach:
+                    j = c.stop.closing_joint
+                    q_pre[j] = self.model.lower_act[j]
+        return q_grasp, q_pre
+
+    def _trajectory(self, q_from: np.ndarray, waypoints: list[np.ndarray]) -> JointTrajectory:
+        m = self.model
+        return plan_segments(
+            q_from,
+            np.zeros_like(q_from),
+            waypoints,
+            self.settings.actuators,
+            m.lower_act,
+            m.upper_act,
+        )
+
+    def _preshape_trajectory(
+        self, q0: np.ndarray, q_pre: np.ndarray, thumb: Candidate
+    ) -> tuple[JointTrajectory, np.ndarray]:
+        """q0 -> q_pre through the thumb's path; the other joints move in proportion to the
+        thumb's progress along it (all arrive together at every waypoint)."""
+        idx = list(self.model.fingers[THUMB].actuated_index)
+        direct = self._approach or thumb.path is None
+        # With a moving wrist the pre-shape happens where the hand is now, away from the
+        # object the path was planned around: the direct move, checked there (`plan`).
+        path = np.stack([q0[idx], q_pre[idx]]) if direct else thumb.path
+        seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+        total = float(seg.sum())
+        frac = np.concatenate([[0.0], np.cumsum(seg) / total]) if total > 0 else np.ones(len(path))
+        waypoints = []
+        for k in range(1, len(path)):
+            q = q0 + frac[k] * (q_pre - q0)
+            q[idx] = path[k]
+            waypoints.append(q)
+        waypoints[-1] = q_pre  # exactly the pre-shape (the path ends on its thumb joints)
+        return self._trajectory(q0, waypoints), np.vstack([q0, *waypoints])
+
+    def _finger_plans(
+        self, choice: _Choice, problem: GraspProblem, touch_m: float
+    ) -> dict[str, FingerPlan]:
+        out = {}
+        seen_within = touch_m + self._point_radius_m
+        for f in FINGER_ORDER:
+            c = choice.chosen.get(f)
+            tip_grasp = np.asarray(
+                self.model.frame_position(choice.q_grasp, self.model.fingers[f].tip_frame)
+            )
+            tip = readonly(problem.to_hand(tip_grasp))
+            if c is None:
+                out[f] = FingerPlan(f, "open", False, "", None, None, tip, math.inf, math.nan, {})
+                continue
+            st = c.stop
+            out[f] = FingerPlan(
+                finger=f,
+                source=choice.sources[f],  # type: ignore[arg-type]
+                touching=st.touched,
+                link=st.link,
+                contact_hand=readonly(problem.to_hand(st.contact_hand)),
+                normal_hand=readonly(problem.vectors_to_hand(st.normal_hand)),
+                tip_hand=tip,
+                gap_m=st.gap_m,
+                score=c.score,
+                terms=dict(c.terms),
+                seen=bool(problem.bvh.nearest(st.contact_hand)[1] <= seen_within),
+            )
+        return out
+
+
+def _lower(a: str, b: str, score: Mapping[str, float]) -> str:
+    """Of two fingers in conflict, the one to give up: never the thumb, else the lower score."""
+    if a == THUMB:
+        return b
+    if b == THUMB:
+        return a
+    return a if score.get(a, -np.inf) < score.get(b, -np.inf) else b
+
+
+def _with_notes(choice: _Choice, notes: tuple[str, ...]) -> _Choice:
+    return dataclasses.replace(choice, notes=choice.notes + notes)
+
+
+__all__ = ["GraspPlanner", "PlanFailure", "tolerances"]

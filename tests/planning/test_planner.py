@@ -1,0 +1,269 @@
+"""The grasp planner end to end on simulated frames, judged by the simulator's truth.
+
+Truth: each object's pose and shape from truth.json, as an analytic signed distance; the hand's
+collision capsules at the planned joints (HandModel.hand_shape, itself checked against
+pybullet's FK), sampled densely. Planned contacts on surfaces the camera saw must lie within
+3 mm of the true surface; contacts on the unseen side lie on the conservative envelope and must
+not be inside the object; no hand capsule may penetrate the object by more than 1 mm, at the
+grasp or at the pre-shape. Then every typed failure: empty scene, out of reach, worker crash,
+worker hang, deadline expiry, bad input."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from config import GraspdSettings, load_settings
+from planning.finger_jobs import warm_worker
+from planning.grasp_types import (
+    GraspPlan,
+    NoObjectModel,
+    OutOfReach,
+    PlanningTimeout,
+    PlanRequest,
+)
+from planning.planner import GraspPlanner
+from planning.pool import WorkerPool
+from service.perceive_cli import hand_shape_for
+from sim import snapshot
+from sim.scene import SceneRequest, build_scene
+from tests.planning import pool_jobs
+
+SEEN_CONTACT_TOL_M = 0.003
+PENETRATION_TOL_M = 0.001
+
+
+@pytest.fixture(scope="module")
+def settings() -> GraspdSettings:
+    return load_settings(env={})
+
+
+@pytest.fixture(scope="module")
+def planner(settings: GraspdSettings) -> GraspPlanner:
+    return make_planner(settings)
+
+
+def make_planner(settings: GraspdSettings, **kw) -> GraspPlanner:
+    return GraspPlanner(
+        settings.for_planning(),
+        leaf_size=settings.perception.bvh_leaf_size,
+        point_radius_m=settings.perception.voxel_size_m / 2,
+        **kw,
+    )
+
+
+def perceive_shot(settings: GraspdSettings, objects=("cylinder",), camera="front", **kw):
+    from perception.pipeline import perceive
+
+    world, _ = build_scene(settings, SceneRequest(objects=objects, **kw), "tiny")
+    with world:
+        shot = snapshot.take(world, camera)
+    hand = hand_shape_for(settings, shot.hand_positions_rad)
+    return perceive(shot.frame, settings.for_perception(), hand).scene, shot.truth
+
+
+def true_sdf(points: np.ndarray, obj: dict) -> np.ndarray:
+    """Signed distance (m, negative inside) of hand-frame points to a truth.json object."""
+    T = np.asarray(obj["hand_T_obj"])
+    local = (np.atleast_2d(points) - T[:3, 3]) @ T[:3, :3]
+    shape = obj["shape"]
+    if shape["kind"] == "cylinder":
+        dr = np.linalg.norm(local[:, :2], axis=1) - shape["radius"]
+        dz = np.abs(local[:, 2]) - shape["height"] / 2
+        outside = np.hypot(np.maximum(dr, 0.0), np.maximum(dz, 0.0))
+        return outside + np.minimum(np.maximum(dr, dz), 0.0)
+    q = np.abs(local) - np.asarray(shape["size"]) / 2
+    return np.linalg.norm(np.maximum(q, 0.0), axis=1) + np.minimum(q.max(axis=1), 0.0)
+
+
+def deepest_penetration(planner: GraspPlanner, q: np.ndarray, hand_T_base, obj: dict) -> float:
+    """The most negative (capsule surface) signed distance of the hand at q, its base at
+    hand_T_base in the frame the object was perceived in; 0 when nothing penetrates."""
+    shape = planner.model.hand_shape(q)
+    T = np.asarray(hand_T_base)
+    worst = 0.0
+    for a, b, r in zip(shape.seg_a, shape.seg_b, shape.radii, strict=True):
+        pts = np.linspace(a, b, 25) @ T[:3, :3].T + T[:3, 3]
+        worst = min(worst, float((true_sdf(pts, obj) - r).min()))
+    return worst
+
+
+def check_against_truth(
+    planner: GraspPlanner, plan: GraspPlan, obj: dict, *, every_contact: bool = False
+) -> None:
+    """Seen contacts (every contact with `every_contact`) within 3 mm of the true surface,
+    unseen ones not inside it; the hand nowhere more than 1 mm inside the object."""
+    touching = [fp for fp in plan.fingers.values() if fp.touching]
+    assert plan.fingers["thumb"].touching and len(touching) >= 3
+    for fp in touching:
+        d = float(true_sdf(fp.contact_hand, obj)[0])
+        if fp.seen or every_contact:
+            assert abs(d) <= SEEN_CONTACT_TOL_M, (fp.finger, d)
+        else:
+            assert d >= -PENETRATION_TOL_M, (fp.finger, d)
+        assert np.linalg.norm(fp.normal_hand) == pytest.approx(1.0, abs=1e-6)
+    for q in (plan.q_grasp, plan.q_preshape):
+        assert deepest_penetration(planner, q, plan.hand_T_grasp, obj) >= -PENETRATION_TOL_M
+
+
+@pytest.mark.parametrize("camera", ["front", "wrist", "top", "fixed"])
+@pytest.mark.parametrize("obj", ["cylinder", "block"])
+def test_paper_objects_from_each_camera_against_truth(
+    settings: GraspdSettings, planner: GraspPlanner, obj: str, camera: str
+) -> None:
+    scene, truth = perceive_shot(settings, (obj,), camera)
+    plan = planner.plan(scene, planner.model.neutral())
+    assert plan.ok, plan.reason
+    # A cylinder's fit is a measurement of its whole surface, unseen back included; a box
+    # seen face-on has an unseen depth (the envelope), so only its seen contacts are held
+    # to the 3 mm.
+    check_against_truth(planner, plan, truth["objects"][0], every_contact=obj == "cylinder")
+    assert np.allclose(plan.hand_T_grasp, np.eye(4))  # the wrist is fixed
+
+
+def test_trajectories_stay_in_limits_and_end_on_the_targets(
+    settings: GraspdSettings, planner: GraspPlanner
+) -> None:
+    scene, _ = perceive_shot(settings)
+    plan = planner.plan(scene, planner.model.neutral())
+    assert plan.ok
+    limits = settings.actuators
+    for traj, start, end in (
+        (plan.preshape_trajectory, plan.q_start, plan.q_preshape),
+        (plan.close_trajectory, plan.q_preshape, plan.q_grasp),
+    ):
+        _, q, v, a = traj.sample_grid(0.001)
+        assert np.allclose(q[0], start, atol=1e-9) and np.allclose(q[-1], end, atol=1e-9)
+        assert np.all(np.abs(v) <= limits.max_velocity_rad_s * (1 + 1e-6))
+        assert np.all(np.abs(a) <= limits.max_acceleration_rad_s2 * (1 + 1e-6))
+        assert np.all(q >= planner.model.lower_act - 1e-9)
+        assert np.all(q <= planner.model.upper_act + 1e-9)
+    # The thumb path starts at the start joints and ends at the pre-shape.
+    assert np.allclose(plan.thumb_path[0], plan.q_start) and np.allclose(
+        plan.thumb_path[-1], plan.q_preshape
+    )
+
+
+def test_a_planned_wrist_reaches_an_offset_object(
+    settings: GraspdSettings, planner: GraspPlanner
+) -> None:
+    # 6 cm along the fingers (world x) and 3 cm away from the palm (world -y = hand +x).
+    scene, truth = perceive_shot(settings, offset_m=(0.06, -0.03, 0.0))
+    obj = truth["objects"][0]
+    fixed = planner.plan(scene, planner.model.neutral(), PlanRequest(wrist="fixed"))
+    assert isinstance(fixed, OutOfReach)
+    # The offset is where the object's centre is from where the hand wants it.
+    true_offset = np.asarray(obj["centre_hand"]) - np.asarray(
+        settings.workspace.nominal_grasp_centre_m
+    )
+    assert np.allclose(fixed.offset_m, true_offset, atol=0.004), (fixed.offset_m, true_offset)
+    assert "move the hand" in fixed.reason
+
+    plan = planner.plan(scene, planner.model.neutral(), PlanRequest(wrist="planned"))
+    assert plan.ok, plan.reason
+    assert np.allclose(plan.hand_T_grasp[:3, 3], true_offset, atol=0.004)
+    assert np.allclose(plan.wrist_path[0], np.eye(4))
+    assert np.allclose(plan.wrist_path[-1], plan.hand_T_grasp)
+    check_against_truth(planner, plan, obj)
+    # Along the approach (the hand in its pre-shape) nothing touches the object.
+    for T in plan.wrist_path:
+        assert deepest_penetration(planner, plan.q_preshape, T, obj) >= 0.0
+
+
+def test_an_empty_table_is_no_object_model(settings: GraspdSettings, planner: GraspPlanner) -> None:
+    scene, _ = perceive_shot(settings, offset_m=(0.0, -0.6, 0.0))  # the object far away
+    result = planner.plan(scene, planner.model.neutral())
+    assert isinstance(result, NoObjectModel)
+    assert result.perception_failure is not None and "nothing to grasp" in result.reason
+    assert planner.plan(None, planner.model.neutral()).code == "no_object_model"
+
+
+def test_relaxation_two_takes_the_shape_based_fallback(
+    settings: GraspdSettings, planner: GraspPlanner
+) -> None:
+    scene, truth = perceive_shot(settings)
+    plan = planner.plan(scene, planner.model.neutral(), PlanRequest(relaxation=2))
+    assert plan.ok and plan.mode == "fallback_power"
+    assert all(fp.source in ("fallback", "open") for fp in plan.fingers.values())
+    check_against_truth(planner, plan, truth["objects"][0])
+
+
+def test_bad_input_is_refused(planner: GraspPlanner) -> None:
+    q = planner.model.neutral()
+    with pytest.raises(ValueError, match="finite"):
+        planner.plan(None, np.full(7, np.nan))
+    with pytest.raises(ValueError, match="7"):
+        planner.plan(None, q[:5])
+    with pytest.raises(ValueError, match="limits"):
+        planner.plan(None, q + 5.0)
+    with pytest.raises(ValueError, match="wrist"):
+        PlanRequest(wrist="sideways")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="relaxation"):
+        PlanRequest(relaxation=3)
+
+
+class JumpingClock:
+    """A clock that advances `step_s` at every reading: any budget runs out at once."""
+
+    def __init__(self, step_s: float) -> None:
+        self.t, self.step = 0.0, step_s
+
+    def __call__(self) -> float:
+        self.t += self.step
+        return self.t
+
+
+def test_a_spent_budget_is_a_planning_timeout(settings: GraspdSettings) -> None:
+    scene, _ = perceive_shot(settings)
+    planner = make_planner(settings, clock=JumpingClock(1.0))
+    result = planner.plan(scene, planner.model.neutral())
+    assert isinstance(result, PlanningTimeout)
+    assert result.stage == "fingers" and result.elapsed_ms > result.budget_ms
+
+
+@pytest.fixture(scope="module")
+def pool(settings: GraspdSettings):
+    with WorkerPool(
+        2, warm_worker, (settings.hand.urdf, settings.hand.side), start_timeout_s=120.0
+    ) as p:
+        p.warm_up()
+        yield p
+
+
+def test_a_crashed_worker_falls_back_for_its_finger(
+    settings: GraspdSettings, pool: WorkerPool
+) -> None:
+    scene, truth = perceive_shot(settings)
+    planner = make_planner(settings, pool=pool, job_fn=pool_jobs.finger_job_crashing)
+    before = pool.stats.replaced
+    plan = planner.plan(scene, planner.model.neutral())
+    assert plan.ok, plan.reason
+    assert plan.fingers["index"].source == "fallback"
+    assert any("index" in n and "crashed" in n for n in plan.notes), plan.notes
+    assert all(plan.fingers[f].source == "sweep" for f in ("thumb", "middle", "ring"))
+    assert pool.stats.replaced == before + 1  # the dead worker was replaced
+    check_against_truth(planner, plan, truth["objects"][0])
+
+
+def test_a_hung_worker_is_killed_and_its_finger_falls_back(
+    settings: GraspdSettings, pool: WorkerPool
+) -> None:
+    scene, truth = perceive_shot(settings)
+    # Generous budgets (10x the configured ones): a hang must end at the deadline, not later.
+    budgets = dataclasses.replace(settings.budgets, finger_plan_ms=400.0, hand_plan_ms=800.0)
+    ps = dataclasses.replace(settings.for_planning(), budgets=budgets)
+    planner = GraspPlanner(
+        ps,
+        pool=pool,
+        job_fn=pool_jobs.finger_job_hanging,
+        point_radius_m=settings.perception.voxel_size_m / 2,
+    )
+    plan = planner.plan(scene, planner.model.neutral())
+    assert plan.ok, plan.reason
+    assert plan.fingers["thumb"].source == "fallback"
+    assert any("thumb" in n and "timeout" in n for n in plan.notes), plan.notes
+    check_against_truth(planner, plan, truth["objects"][0])
+    # The pool still serves after the kill.
+    assert pool.capacity == 2
