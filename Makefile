@@ -27,6 +27,8 @@ lint: setup
 	$(VENV)/bin/ruff check .
 
 bench: setup
+	@$(PY) -c 'import ompl' 2>/dev/null \
+	  || $(PY) -m pip install --quiet --disable-pip-version-check -e '.[bench]'
 	$(VENV)/bin/graspd bench model
 
 setup: sysdeps $(STAMP)

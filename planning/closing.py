@@ -111,6 +111,7 @@ class ContactWorld:
     points: BVH | None = None
     point_radius_m: float = 0.0
     primitive: CollisionScene | None = None
+    point_normals: np.ndarray | None = None  # (N, 3), the normals of `points`, in its order
 
     def exact_target_gaps(
         self, points: np.ndarray, radius: np.ndarray
@@ -205,6 +206,7 @@ def contact_world(
     points: BVH | None = None,
     point_radius_m: float = 0.0,
     primitive: CollisionScene | None = None,
+    point_normals: np.ndarray | None = None,
 ) -> ContactWorld:
     """A `ContactWorld`; the bounds must contain every part of their scene. `points` (the
     perceived surface, as balls of point_radius_m) and `primitive` (a scene of the fitted
@@ -227,6 +229,7 @@ def contact_world(
         points,
         float(point_radius_m),
         primitive,
+        point_normals,
     )
 
 
@@ -466,7 +469,10 @@ def _contacts(
         idx, d = world.points.nearest_batch(p)
         best = d - world.point_radius_m
         contact = np.array(world.points.points[idx])
-        normal = np.asarray(normals_at(contact), dtype=np.float64)
+        if world.point_normals is not None:
+            normal = np.array(world.point_normals[idx], dtype=np.float64)
+        else:
+            normal = np.asarray(normals_at(contact), dtype=np.float64)
     if world.primitive is not None:
         d = world.primitive.point_clearance(p)
         use = np.flatnonzero(d < best)

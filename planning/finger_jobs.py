@@ -274,6 +274,33 @@ def thumb_valid(
     return valid
 
 
+def thumb_problem(
+    model: HandModel,
+    probes: FingerProbes,
+    world: ContactWorld,
+    q_start: np.ndarray,
+    q_goal: np.ndarray,
+) -> RRTStarProblem:
+    """The thumb's path query as RRT* sees it: its 3-D joint box, from q_start's thumb joints
+    to q_goal's, states valid by `thumb_valid`, edges checked every
+    THUMB_EDGE_RESOLUTION_RAD (the other joints as q_start)."""
+    idx = np.array(model.fingers[THUMB].actuated_index)
+    valid = thumb_valid(model, probes, world, np.asarray(q_start, dtype=np.float64))
+    return RRTStarProblem(
+        start=np.asarray(q_start, dtype=np.float64)[idx],
+        lower=model.lower_act[idx],
+        upper=model.upper_act[idx],
+        state_valid=valid,
+        goal=np.asarray(q_goal, dtype=np.float64)[idx],
+        edges_valid=interpolating_edges_valid(valid, THUMB_EDGE_RESOLUTION_RAD),
+    )
+
+
+def thumb_rrt_settings(rrt: RRTStarSettings, seed: int) -> RRTStarSettings:
+    """The configured RRT* with the thumb's steering range (radians) and the given seed."""
+    return dataclasses.replace(rrt, step_m=max(rrt.step_m, THUMB_STEP_RAD), seed=seed)
+
+
 def thumb_path(
     model: HandModel,
     probes: FingerProbes,
@@ -287,26 +314,16 @@ def thumb_path(
 ) -> tuple[np.ndarray | None, str]:
     """A collision-free thumb path (k, 3) from q_start's thumb joints to q_goal's: the direct
     segment when it is free, else RRT* within budget_s; (None, why) when there is none."""
-    idx = np.array(model.fingers[THUMB].actuated_index)
-    start, goal = np.asarray(q_start)[idx], np.asarray(q_goal)[idx]
-    valid = thumb_valid(model, probes, world, np.asarray(q_start, dtype=np.float64))
-    edges = interpolating_edges_valid(valid, THUMB_EDGE_RESOLUTION_RAD)
-    if not valid(start[None])[0]:
+    problem = thumb_problem(model, probes, world, q_start, q_goal)
+    start, goal = problem.start, problem.goal
+    assert problem.edges_valid is not None and goal is not None
+    if not problem.state_valid(start[None])[0]:
         return None, "the thumb touches something at its current joints"
-    if edges(start[None], goal[None])[0]:
+    if problem.edges_valid(start[None], goal[None])[0]:
         return np.stack([start, goal]), ""
     if budget_s <= 0.0:
         return None, "no time left for the thumb's RRT*"
-    problem = RRTStarProblem(
-        start=start,
-        lower=model.lower_act[idx],
-        upper=model.upper_act[idx],
-        state_valid=valid,
-        goal=goal,
-        edges_valid=edges,
-    )
-    settings = dataclasses.replace(rrt, step_m=max(rrt.step_m, THUMB_STEP_RAD), seed=seed)
-    result = plan(problem, settings, budget_s=budget_s, clock=clock)
+    result = plan(problem, thumb_rrt_settings(rrt, seed), budget_s=budget_s, clock=clock)
     if not result.solved or result.path is None:
         return None, f"RRT* found no thumb path ({result.reason})"
     return np.array(result.path), ""

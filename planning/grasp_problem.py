@@ -80,6 +80,7 @@ class GraspProblem:
             points=self.bvh,
             point_radius_m=self.point_radius_m,
             primitive=primitive,
+            point_normals=self.normals,
         )
 
     def collision_scene(self, model: HandModel) -> CollisionScene:

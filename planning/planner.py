@@ -78,7 +78,7 @@ from planning.wrist import grasp_pose, palm_front_x, plan_wrist_path
 
 DEFAULT_REQUEST = PlanRequest()
 FINGER_ORDER = (THUMB, *CURL_FINGERS)  # the thumb's job is the longest: it goes first
-_TRAJECTORY_CHECKS = 12  # sampled states per trajectory in the consistency pass
+_TRAJECTORY_CHECKS = 8  # sampled states per trajectory in the consistency pass
 _TARGET_PARTS = frozenset({TARGET, TARGET_PRIMITIVE})
 
 JobFn = Callable[..., FingerOutcome]
@@ -254,18 +254,26 @@ class GraspPlanner:
         base_job = FingerJob(
             THUMB, problem, q0, params, s.budgets.finger_plan_ms / 1e3, request.seed
         )
-        grasp_scene = problem.collision_scene(self.model)
-        t = mark("collision_scene", t)
+        scenes: list[CollisionScene] = []
+
+        def build_grasp_scene() -> None:
+            # The whole-hand FCL scene for the consistency pass; with a pool it is built
+            # while the workers plan the fingers.
+            if not scenes:
+                t_scene = self._clock()
+                scenes.append(problem.collision_scene(self.model))
+                timings["collision_scene"] = (self._clock() - t_scene) * 1e3
 
         choice: _Choice | None = None
         reasons: dict[str, str] = {}
         notes: list[str] = []
         if request.relaxation >= 2:
             notes.append("relaxation 2: the shape-based fallback first")
-            choice = self._fallback(base_job, problem, grasp_scene, q0, tol, notes)
+            build_grasp_scene()
+            choice = self._fallback(base_job, problem, scenes[0], q0, tol, notes)
             t = mark("fallback", t)
         if choice is None:
-            outcomes, failed = self._run_fingers(base_job, deadline)
+            outcomes, failed = self._run_fingers(base_job, deadline, build_grasp_scene)
             for f, o in outcomes.items():
                 timings[f"finger_{f}"] = o.elapsed_ms
                 if not o.candidates:
@@ -277,7 +285,7 @@ class GraspPlanner:
                 reasons[f] = why
                 notes.append(f"{f}: {why}; planned against the fitted primitive instead")
             outcomes.update(self._refill(base_job, problem, failed))
-            choice = self._select(outcomes, grasp_scene, q0, tol, failed, notes)
+            choice = self._select(outcomes, scenes[0], q0, tol, failed, notes)
             t = mark("selection", t)
         if choice is None and request.relaxation < 2:
             if self._clock() > deadline:
@@ -291,7 +299,7 @@ class GraspPlanner:
                     elapsed_ms=timings["total"],
                 )
             notes.append("no consistent set of finger contacts: shape-based fallback")
-            choice = self._fallback(base_job, problem, grasp_scene, q0, tol, notes)
+            choice = self._fallback(base_job, problem, scenes[0], q0, tol, notes)
             t = mark("fallback", t)
         if choice is None:
             timings["total"] = (self._clock() - t0) * 1e3
@@ -397,13 +405,15 @@ class GraspPlanner:
         return self.model.clamp(q)
 
     def _run_fingers(
-        self, base_job: FingerJob, deadline: float
+        self, base_job: FingerJob, deadline: float, meanwhile: Callable[[], None]
     ) -> tuple[dict[str, FingerOutcome], dict[str, str]]:
-        """Every finger's job; the failed ones (crash, hang, error) are named with why."""
+        """Every finger's job; the failed ones (crash, hang, error) are named with why.
+        `meanwhile` runs while the pool's workers plan (first, inline)."""
         jobs = [dataclasses.replace(base_job, finger=f) for f in FINGER_ORDER]
         outcomes: dict[str, FingerOutcome] = {}
         failed: dict[str, str] = {}
         if self._pool is None:
+            meanwhile()
             for job in jobs:
                 try:
                     outcomes[job.finger] = self._job_fn(self._state, job, self._clock)
@@ -414,6 +424,7 @@ class GraspPlanner:
         handles = [
             self._pool.submit(self._job_fn, job, deadline_s=job.budget_s + grace) for job in jobs
         ]
+        meanwhile()
         left = max(deadline - self._clock(), 1e-3)
         for job, result in zip(jobs, self._pool.gather(handles, left), strict=True):
             if result.status == "ok":

@@ -57,6 +57,8 @@ _SAMPLE_CHUNK = 256
 # A rewire must win by more than floating-point noise, or equal-cost paths would flip parents
 # back and forth (and a zero-length edge could close a cycle).
 _REWIRE_REL_EPS = 1e-12
+# Parent candidates checked per batch call, cheapest first (see `_Search.run`).
+_PARENT_CHUNK = 4
 
 
 class Reason(StrEnum):
@@ -94,8 +96,9 @@ class RRTStarProblem:
     a region is given. With `goal_tolerance` 0 the goal is reached only by the goal-biased
     samples, which land on it exactly.
 
-    Give `edges_valid` (batch, preferred: one call per iteration) or `edge_valid` (one segment
-    per call; checked lazily, cheapest first). `interpolating_edges_valid` builds a batch check
+    Give `edges_valid` (batch, preferred: the parent candidates in cost-ordered chunks, then
+    the rewire candidates in one call) or `edge_valid` (one segment per call; checked lazily,
+    cheapest first). `interpolating_edges_valid` builds a batch check
     from `state_valid` alone.
 
     The cost of a path is its length under the metric sqrt(sum_i w_i dx_i^2), with
@@ -200,24 +203,39 @@ def path_cost(path: np.ndarray, metric_weights: np.ndarray | None = None) -> flo
 
 def interpolating_edges_valid(state_valid: StateValid, resolution: float) -> EdgesValid:
     """A batch edge check from a state check: each segment is tested at both ends and at
-    evenly spaced states no more than `resolution` apart (plain Euclidean, in state units).
-    It can miss obstacles thinner than `resolution`; an exact check is better where one exists."""
+    states no more than `resolution` apart (plain Euclidean, in state units), in bisection
+    order: the ends, then the midpoints, then the quarter points, ..., one `state_valid` call
+    per round over every edge still standing, so an edge blocked in its middle is dropped after
+    a few states instead of all of them (as OMPL's discrete motion validator does per edge;
+    measured on the thumb's problem, this is what made OMPL's first solutions 1.1-1.3x faster
+    than ours). The spacing is resolution-bounded dyadic, so it is at most as coarse as
+    `resolution`. It can miss obstacles thinner than that; an exact check is better where one
+    exists."""
     if not (math.isfinite(resolution) and resolution > 0.0):
         raise ValueError(f"resolution must be finite and > 0, got {resolution}")
 
     def edges_valid(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         a = np.atleast_2d(np.asarray(a, dtype=float))
         b = np.atleast_2d(np.asarray(b, dtype=float))
-        lengths = np.linalg.norm(b - a, axis=1)
-        pieces = np.maximum(1, np.ceil(lengths / resolution).astype(np.intp))
-        counts = pieces + 1
-        starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
-        edge = np.repeat(np.arange(len(a)), counts)
-        step = np.arange(counts.sum()) - np.repeat(starts, counts)
-        t = (step / np.repeat(pieces, counts))[:, None]
-        states = a[edge] + t * (b[edge] - a[edge])
-        ok = np.asarray(state_valid(states), dtype=bool).reshape(-1)
-        return np.logical_and.reduceat(ok, starts)
+        d = b - a
+        lengths = np.linalg.norm(d, axis=1)
+        ends = np.asarray(state_valid(np.vstack([a, b])), dtype=bool).reshape(-1)
+        ok = ends[: len(a)] & ends[len(a) :]
+        spacing = lengths.copy()  # the gap between checked states along each edge
+        level = 0
+        while True:
+            todo = np.flatnonzero(ok & (spacing > resolution))
+            if not len(todo):
+                return ok
+            level += 1
+            # The new states of this round: the odd multiples of 2^-level along each edge.
+            t = (2 * np.arange(2 ** (level - 1)) + 1) / 2.0**level
+            states = (a[todo, None, :] + t[None, :, None] * d[todo, None, :]).reshape(
+                -1, a.shape[1]
+            )
+            good = np.asarray(state_valid(states), dtype=bool).reshape(len(todo), len(t))
+            ok[todo] = good.all(axis=1)
+            spacing[todo] /= 2.0
 
     return edges_valid
 
@@ -420,14 +438,23 @@ class _Search:
             order = via.argsort(kind="stable")
             near, dn, via = near[order], dn[order], via[order]
 
-            # Choose parent: the cheapest neighbour that sees x_new. The batch form checks all
-            # k at once and reuses them for rewiring; the single form stops at the first.
+            # Choose parent: the cheapest neighbour that sees x_new. The batch form checks the
+            # neighbours in cost order, _PARENT_CHUNK at a time, and stops at the first chunk
+            # with a valid edge (checking all k at once cost 48 states per iteration on the
+            # thumb's problem, measured, most of them for edges no rewire would use); the
+            # single form stops at the first valid edge.
             if checks.batch:
-                seen = checks.edges(nodes[near], x_new[None].repeat(len(near), axis=0))
-                pos = int(seen.argmax())  # the first True, as `near` is sorted by cost
-                if not seen[pos]:
+                known = np.full(len(near), -1, dtype=np.int8)  # -1 unchecked, 0 no, 1 yes
+                pos = -1
+                for lo in range(0, len(near), _PARENT_CHUNK):
+                    hi = min(lo + _PARENT_CHUNK, len(near))
+                    seen = checks.edges(nodes[near[lo:hi]], x_new[None].repeat(hi - lo, axis=0))
+                    known[lo:hi] = seen
+                    if seen.any():
+                        pos = lo + int(seen.argmax())  # the first True: `near` is cost-sorted
+                        break
+                if pos < 0:
                     continue
-                known: np.ndarray | None = seen
             else:
                 pos = -1
                 for i in range(len(near)):
@@ -452,7 +479,14 @@ class _Search:
             through = c_new + dn
             better = through < costs[near] * (1.0 - _REWIRE_REL_EPS)
             if known is not None:
-                better &= known
+                # Only the edges a rewire would use are checked, in one batch (symmetric
+                # edges: a neighbour's edge to x_new checked above serves its rewire too).
+                todo = np.flatnonzero(better & (known < 0))
+                if len(todo):
+                    known[todo] = checks.edges(
+                        x_new[None].repeat(len(todo), axis=0), nodes[near[todo]]
+                    )
+                better &= known > 0
             for i in better.nonzero()[0]:
                 q = int(near[i])
                 if not through[i] < costs[q] * (1.0 - _REWIRE_REL_EPS):

@@ -151,6 +151,18 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from service.bench import ik_bench
 
         rows, unit = ik_bench.run(settings, min(args.n, 2000), args.seed), "us"
+    elif args.target == "planning":
+        from service.bench import planning_bench
+
+        rows, notes = planning_bench.run(settings, args.reps, args.offsets, args.seed)
+        unit = "ms"
+        try:
+            from service.bench import ompl_compare
+
+            more, more_notes = ompl_compare.run(settings, args.ompl_trials, args.seed)
+            rows, notes = rows + more, notes + more_notes
+        except RuntimeError as exc:  # OMPL is a benchmark-only extra
+            notes.append(f"OMPL side-by-side skipped: {exc}")
     elif args.target == "rrt":
         from service.bench import rrt_bench
 
@@ -274,12 +286,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "target",
-        choices=["model", "sim", "perception", "bvh", "ik", "rrt", "trajectory"],
+        choices=["model", "sim", "perception", "bvh", "ik", "rrt", "trajectory", "planning"],
         help="model: FK and Jacobian call times; sim: render time per frame (EGL "
         "and tiny, each camera) and lock-step physics step time; perception: the pipeline "
         "on simulated frames, per stage, scored against ground truth; bvh: BVH queries "
         "against scipy's cKDTree; ik: DLS IK per finger; rrt: the project's RRT* (time to "
-        "first solution, cost at budgets); trajectory: Ruckig segments and the online tracker",
+        "first solution, cost at budgets); trajectory: Ruckig segments and the online tracker; "
+        "planning: the grasp planner on the paper's scenes (wrist fixed) and offset scenes "
+        "(wrist planned), pool and inline, judged by the simulator's truth",
     )
     p.add_argument(
         "--n",
@@ -295,6 +309,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--paper-only", action="store_true", help="perception: only the paper's six cells"
+    )
+    p.add_argument("--reps", type=int, default=10, help="planning: plans per scene (default 10)")
+    p.add_argument("--offsets", type=int, default=10, help="planning: offset scenes (default 10)")
+    p.add_argument(
+        "--ompl-trials",
+        type=int,
+        default=20,
+        help="planning: seeds per problem in the OMPL side-by-side (default 20)",
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print JSON")

@@ -26,6 +26,7 @@ from planning.grasp_types import (
 )
 from planning.planner import GraspPlanner
 from planning.pool import WorkerPool
+from service.eval.truth import hand_penetration, object_sdf
 from service.perceive_cli import hand_shape_for
 from sim import snapshot
 from sim.scene import SceneRequest, build_scene
@@ -64,32 +65,6 @@ def perceive_shot(settings: GraspdSettings, objects=("cylinder",), camera="front
     return perceive(shot.frame, settings.for_perception(), hand).scene, shot.truth
 
 
-def true_sdf(points: np.ndarray, obj: dict) -> np.ndarray:
-    """Signed distance (m, negative inside) of hand-frame points to a truth.json object."""
-    T = np.asarray(obj["hand_T_obj"])
-    local = (np.atleast_2d(points) - T[:3, 3]) @ T[:3, :3]
-    shape = obj["shape"]
-    if shape["kind"] == "cylinder":
-        dr = np.linalg.norm(local[:, :2], axis=1) - shape["radius"]
-        dz = np.abs(local[:, 2]) - shape["height"] / 2
-        outside = np.hypot(np.maximum(dr, 0.0), np.maximum(dz, 0.0))
-        return outside + np.minimum(np.maximum(dr, dz), 0.0)
-    q = np.abs(local) - np.asarray(shape["size"]) / 2
-    return np.linalg.norm(np.maximum(q, 0.0), axis=1) + np.minimum(q.max(axis=1), 0.0)
-
-
-def deepest_penetration(planner: GraspPlanner, q: np.ndarray, hand_T_base, obj: dict) -> float:
-    """The most negative (capsule surface) signed distance of the hand at q, its base at
-    hand_T_base in the frame the object was perceived in; 0 when nothing penetrates."""
-    shape = planner.model.hand_shape(q)
-    T = np.asarray(hand_T_base)
-    worst = 0.0
-    for a, b, r in zip(shape.seg_a, shape.seg_b, shape.radii, strict=True):
-        pts = np.linspace(a, b, 25) @ T[:3, :3].T + T[:3, 3]
-        worst = min(worst, float((true_sdf(pts, obj) - r).min()))
-    return worst
-
-
 def check_against_truth(
     planner: GraspPlanner, plan: GraspPlan, obj: dict, *, every_contact: bool = False
 ) -> None:
@@ -98,14 +73,14 @@ def check_against_truth(
     touching = [fp for fp in plan.fingers.values() if fp.touching]
     assert plan.fingers["thumb"].touching and len(touching) >= 3
     for fp in touching:
-        d = float(true_sdf(fp.contact_hand, obj)[0])
+        d = float(object_sdf(fp.contact_hand, obj)[0])
         if fp.seen or every_contact:
             assert abs(d) <= SEEN_CONTACT_TOL_M, (fp.finger, d)
         else:
             assert d >= -PENETRATION_TOL_M, (fp.finger, d)
         assert np.linalg.norm(fp.normal_hand) == pytest.approx(1.0, abs=1e-6)
     for q in (plan.q_grasp, plan.q_preshape):
-        assert deepest_penetration(planner, q, plan.hand_T_grasp, obj) >= -PENETRATION_TOL_M
+        assert hand_penetration(planner.model, q, plan.hand_T_grasp, obj) >= -PENETRATION_TOL_M
 
 
 @pytest.mark.parametrize("camera", ["front", "wrist", "top", "fixed"])
@@ -169,7 +144,7 @@ def test_a_planned_wrist_reaches_an_offset_object(
     check_against_truth(planner, plan, obj)
     # Along the approach (the hand in its pre-shape) nothing touches the object.
     for T in plan.wrist_path:
-        assert deepest_penetration(planner, plan.q_preshape, T, obj) >= 0.0
+        assert hand_penetration(planner.model, plan.q_preshape, T, obj) >= 0.0
 
 
 def test_an_empty_table_is_no_object_model(settings: GraspdSettings, planner: GraspPlanner) -> None:

@@ -1,0 +1,212 @@
+"""Closing sweeps and the finger jobs against analytic geometry.
+
+Truth: boxes and cylinders placed in the hand frame, as analytic signed distances
+(`service.eval.truth.object_sdf`), and the hand's URDF capsules posed by FK
+(`HandModel.hand_shape`): where a finger first touches is found here by brute force on those
+capsules, independently of the sweep's probe points and batches."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from config import load_settings, urdf_path
+from perception.bvh import BVH
+from perception.types import Plane, Primitive
+from planning.closing import finger_probes, sweep
+from planning.fallback import primitive_surface
+from planning.finger_jobs import (
+    THUMB,
+    FingerJob,
+    JobParams,
+    run_finger_job,
+    thumb_problem,
+    worker_state,
+)
+from planning.grasp_problem import GraspProblem
+from planning.grasp_types import readonly
+from planning.hand_model import HandModel
+from service.eval.truth import object_sdf
+
+SETTINGS = load_settings(env={})
+MODEL = HandModel.from_urdf(urdf_path("left"))
+STATE = worker_state(MODEL)
+TOL = 0.003
+INDEX_JOINT = MODEL.fingers["index"].actuated_index[0]
+PARAMS = JobParams(
+    touch_tolerance_m=TOL,
+    clearance_margin_m=SETTINGS.planning.clearance_margin_m,
+    weights=SETTINGS.planning.scoring,
+    rrt=SETTINGS.planning.rrt,
+    preshape_backoff_rad=0.35,
+    thumb_roll_steps=6,
+    thumb_pitch_steps=3,
+    max_candidates=8,
+)
+
+
+def box(centre, size) -> tuple[Primitive, dict]:
+    prim = Primitive("box", np.asarray(centre, float), np.eye(3), {"size_m": tuple(size)}, 0.0)
+    T = np.eye(4)
+    T[:3, 3] = centre
+    return prim, {"hand_T_obj": T.tolist(), "shape": {"kind": "box", "size": list(size)}}
+
+
+def cylinder(centre, radius=0.028, height=0.12) -> tuple[Primitive, dict]:
+    # Axis along hand y, as the paper's cylinder stands in the handshake pose.
+    axes = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+    dims = {"radius_m": radius, "height_m": height}
+    prim = Primitive("cylinder", np.asarray(centre, float), axes, dims, 0.0)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = axes, centre
+    truth = {
+        "hand_T_obj": T.tolist(),
+        "shape": {"kind": "cylinder", "radius": radius, "height": height},
+    }
+    return prim, truth
+
+
+def problem(prim: Primitive, plane: Plane | None = None) -> GraspProblem:
+    points, normals = primitive_surface(prim, 0.003)
+    return GraspProblem(
+        key=f"test-{id(prim)}-{id(plane)}",
+        points=readonly(points),
+        normals=readonly(normals),
+        bvh=BVH.build(points, 16),
+        primitive=prim,
+        obstacles=(),
+        plane=plane,
+        camera_origin=readonly(np.asarray(prim.centre) + [0.3, 0.0, 0.0]),
+        grasp_T_hand=readonly(np.eye(4)),
+        leaf_size=16,
+        point_radius_m=0.0015,
+    )
+
+
+def capsule_gap(q: np.ndarray, truth: dict, links: tuple[str, ...]) -> float:
+    """The smallest surface gap of the named links' capsules to the object, by dense
+    sampling of each capsule's axis (0.5 mm apart)."""
+    shape = MODEL.hand_shape(q)
+    link_of = [s[0] for s in MODEL._shapes if s[1] == "capsule"]
+    gap = np.inf
+    for link, a, b, r in zip(link_of, shape.seg_a, shape.seg_b, shape.radii, strict=True):
+        if link not in links:
+            continue
+        n = max(2, int(np.linalg.norm(b - a) / 5e-4) + 1)
+        gap = min(gap, float((object_sdf(np.linspace(a, b, n), truth) - r).min()))
+    return gap
+
+
+def first_touch(finger: str, truth: dict, step: float = 5e-4) -> float:
+    """The first joint angle (brute force, `step` apart) where the finger's capsules touch."""
+    (j,) = MODEL.fingers[finger].actuated_index
+    links = MODEL.fingers[finger].links
+    q = MODEL.neutral()
+    for theta in np.arange(MODEL.lower_act[j], MODEL.upper_act[j], step):
+        q[j] = theta
+        if capsule_gap(q, truth, links) <= 0.0:
+            return float(theta)
+    return float(MODEL.upper_act[j])
+
+
+def index_stop(prim: Primitive, plane: Plane | None = None):
+    p = problem(prim, plane)
+    world = STATE.world_for(p)
+    (stop,) = sweep(
+        MODEL, STATE.probes["index"], MODEL.neutral()[None], INDEX_JOINT, world, p.normal_at, TOL
+    )
+    return stop
+
+
+@settings(max_examples=12, deadline=None)
+@given(st.floats(0.02, 0.06), st.floats(0.13, 0.17))
+def test_a_curl_finger_stops_at_its_first_touch(x: float, z: float) -> None:
+    """A 4 cm box in the index finger's closing path: the sweep stops just short of where the
+    URDF capsules first touch it (brute force), and names a contact on the box's surface."""
+    prim, truth = box((x + 0.02, -0.027, z), (0.04, 0.04, 0.04))
+    stop = index_stop(prim)
+    expected = first_touch("index", truth)
+    if expected >= MODEL.upper_act[INDEX_JOINT]:
+        assert not stop.touched
+        return
+    theta = float(stop.q_act[INDEX_JOINT])
+    # At most a hair past the touch: between probes 3 mm apart a capsule of radius 9 mm can
+    # reach 0.13 mm closer than its probes (a few mrad at a phalanx's lever), so the depth is
+    # what is bounded; and within the sweep's resolution before it.
+    assert expected - 0.01 <= theta <= expected + 0.006, (theta, expected)
+    assert capsule_gap(np.asarray(stop.q_act), truth, MODEL.fingers["index"].links) >= -2e-4
+    assert stop.touched and stop.blocked_by == "target"
+    assert abs(float(object_sdf(stop.contact_hand, truth)[0])) <= 5e-4
+
+
+def test_the_contact_normal_is_the_face_normal() -> None:
+    prim, _ = box((0.06, -0.027, 0.18), (0.04, 0.04, 0.04))  # a box the fingertip lands on
+    stop = index_stop(prim)
+    assert stop.touched
+    face = np.eye(3)[np.argmax(np.abs(stop.normal_hand))] * np.sign(
+        stop.normal_hand[np.argmax(np.abs(stop.normal_hand))]
+    )
+    assert np.allclose(stop.normal_hand, face, atol=0.05)
+    # The finger moves into the surface at the contact: its motion has a component against
+    # the outward normal.
+    assert float(stop.approach_hand @ stop.normal_hand) < 0.0
+
+
+def test_the_table_first_blocks_the_finger() -> None:
+    prim, _ = box((0.06, -0.027, 0.15), (0.04, 0.04, 0.04))
+    # A plane through x = 0.03 (free side toward -x): the fingertip meets it first.
+    wall = Plane(np.array([-1.0, 0.0, 0.0]), 0.03, 100)
+    stop = index_stop(prim, wall)
+    assert stop.blocked_by == "environment" and not stop.touched
+
+
+def test_nothing_in_reach_closes_fully() -> None:
+    prim, _ = box((0.15, 0.1, 0.0), (0.02, 0.02, 0.02))
+    stop = index_stop(prim)
+    assert stop.blocked_by == "" and not stop.touched
+    assert stop.q_act[INDEX_JOINT] == pytest.approx(MODEL.upper_act[INDEX_JOINT])
+
+
+def test_a_posture_already_in_contact_has_no_stop() -> None:
+    prim, _ = box((0.0, -0.027, 0.19), (0.03, 0.03, 0.03))  # around the open index finger
+    assert index_stop(prim) is None
+
+
+def test_the_thumb_job_on_a_cylinder() -> None:
+    centre = np.asarray(SETTINGS.workspace.nominal_grasp_centre_m)
+    prim, truth = cylinder(centre)
+    p = problem(prim)
+    job = FingerJob(THUMB, p, MODEL.neutral(), PARAMS, budget_s=1.0)
+    out = run_finger_job(STATE, job)
+    assert out.candidates and not out.late
+    scores = [c.score for c in out.candidates]
+    assert scores == sorted(scores, reverse=True)
+    links = MODEL.fingers[THUMB].links
+    world = STATE.world_for(p)
+    for c in out.candidates:
+        assert c.stop.touched
+        assert abs(float(object_sdf(c.stop.contact_hand, truth)[0])) <= 1e-3
+        assert capsule_gap(np.asarray(c.q_grasp), truth, links) >= -3e-4
+        # Its path: from the start's thumb joints to the pre-shape's, free at 5 mrad steps.
+        assert np.allclose(c.path[0], MODEL.neutral()[:3]) and np.allclose(
+            c.path[-1], c.q_preshape[:3]
+        )
+        q = MODEL.neutral()
+        for a, b in zip(c.path[:-1], c.path[1:], strict=True):
+            for s in np.linspace(0.0, 1.0, max(2, int(np.linalg.norm(b - a) / 0.005))):
+                q[:3] = a + s * (b - a)
+                assert capsule_gap(q, truth, links) > -3e-4
+        # The problem RRT* would solve is the same query.
+        prob = thumb_problem(MODEL, STATE.probes[THUMB], world, MODEL.neutral(), c.q_preshape)
+        assert np.allclose(prob.goal, c.q_preshape[:3])
+
+
+def test_probes_cover_every_capsule_of_the_finger() -> None:
+    for finger, chain in MODEL.fingers.items():
+        probes = finger_probes(MODEL, finger)
+        assert set(probes.links) == set(chain.links)
+        assert set(np.asarray(probes.links)[probes.link]) <= set(chain.links)
+        # Consecutive probes along a capsule are at most 3 mm apart.
+        assert np.all(probes.radius > 0.0)
