@@ -172,6 +172,7 @@ class RRTStarSettings:
     rewire_k: int = field(metadata=bounds(ge=1, le=100))
     max_nodes: int = field(metadata=bounds(ge=2, le=100000))
     seed: int = field(metadata=bounds(ge=0))
+    improve_ms: float = field(metadata=bounds(ge=0.0, le=10000.0))
 
 
 @dataclass(frozen=True)

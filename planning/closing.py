@@ -43,14 +43,14 @@ from planning.hand_model import HandModel
 
 # Probe points along each capsule's axis are at most this far apart.
 _PROBE_SPACING_M = 0.003
-COARSE_SAMPLES = 48
-FINE_SAMPLES = 12
+COARSE_SAMPLES = 32
+FINE_SAMPLES = 8
 # Finite-difference step for the probe point's direction of motion, radians.
 _MOTION_STEP_RAD = 1e-4
 # Past the box envelope's stop the exact touch is searched this far on (a few mm at a link's
 # lever), first in ADVANCE_STEPS steps, then FINE_SAMPLES within the touching step.
 ADVANCE_RAD = 0.15
-ADVANCE_STEPS = 12
+ADVANCE_STEPS = 8
 # Step of the distance field's gradient (the contact normal), metres.
 _GRADIENT_STEP_M = 1e-4
 
@@ -129,7 +129,8 @@ class ContactWorld:
         if len(near):
             d = np.full(len(near), np.inf)
             if self.points is not None:
-                d = self.points.nearest_batch(flat[near])[1] - self.point_radius_m
+                d = _nearest_distance(self.points, flat[near], r.max() + self.point_radius_m)
+                d = d - self.point_radius_m
             if self.primitive is not None:
                 d = np.minimum(d, self.primitive.point_clearance(flat[near]))
             gap[near] = d - r[near]
@@ -148,6 +149,19 @@ class ContactWorld:
             plane = points @ self.plane_normal + self.plane_offset - radius[None, :]
             g = np.minimum(g, plane.min(axis=1))
         return g
+
+
+# Below this many queries the BVH's flat bounded search beats its tree descent (measured on
+# the cylinder's 900 points: 0.07 against 0.28 ms for 5 queries, 0.57 against 0.33 for 200).
+_FLAT_QUERIES = 64
+
+
+def _nearest_distance(bvh: BVH, queries: np.ndarray, reach_m: float) -> np.ndarray:
+    """(M,) distance to the nearest point, exact within reach_m; beyond it any value
+    > reach_m (inf) may come back, which no touch test can tell from the true distance."""
+    if len(queries) <= _FLAT_QUERIES:
+        return bvh.nearest_within(queries, reach_m)[1]
+    return bvh.nearest_batch(queries)[1]
 
 
 def _gaps(

@@ -134,7 +134,9 @@ def warm_worker(
             touch_tolerance_m=0.003,
             clearance_margin_m=0.005,
             weights=ScoringWeights(alpha=100.0, beta=0.5, gamma=1.0, w_theta=0.0),
-            rrt=RRTStarSettings(goal_bias=0.1, step_m=0.01, rewire_k=10, max_nodes=50, seed=0),
+            rrt=RRTStarSettings(
+                goal_bias=0.1, step_m=0.01, rewire_k=10, max_nodes=50, seed=0, improve_ms=5.0
+            ),
             preshape_backoff_rad=0.35,
             thumb_roll_steps=3,
             thumb_pitch_steps=2,
@@ -323,7 +325,13 @@ def thumb_path(
         return np.stack([start, goal]), ""
     if budget_s <= 0.0:
         return None, "no time left for the thumb's RRT*"
-    result = plan(problem, thumb_rrt_settings(rrt, seed), budget_s=budget_s, clock=clock)
+    result = plan(
+        problem,
+        thumb_rrt_settings(rrt, seed),
+        budget_s=budget_s,
+        clock=clock,
+        improve_s=rrt.improve_ms / 1e3,
+    )
     if not result.solved or result.path is None:
         return None, f"RRT* found no thumb path ({result.reason})"
     return np.array(result.path), ""

@@ -31,6 +31,7 @@ is walked): the result of checking neighbour -> new is reused for the rewire new
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -57,14 +58,17 @@ _SAMPLE_CHUNK = 256
 # A rewire must win by more than floating-point noise, or equal-cost paths would flip parents
 # back and forth (and a zero-length edge could close a cycle).
 _REWIRE_REL_EPS = 1e-12
-# Parent candidates checked per batch call, cheapest first (see `_Search.run`).
-_PARENT_CHUNK = 4
+# Parent candidates checked per batch call, cheapest first (see `_Search.run`). One at a
+# time was fastest on the thumb's problem (median first solution 35 ms, against 37 / 43 / 48
+# / 50 ms for 2 / 4 / 8 / 32): the cheapest neighbour usually sees the new state.
+_PARENT_CHUNK = 1
 
 
 class Reason(StrEnum):
     """Why `plan` stopped. With `solved` False, the stop cause says what to give it more of."""
 
     BUDGET = "time budget exhausted"
+    IMPROVED = "improvement time after the first solution spent"
     MAX_NODES = "tree reached max_nodes"
     MAX_ITERATIONS = "max_iterations reached"
     START_IN_GOAL = "start already satisfies the goal"
@@ -201,16 +205,36 @@ def path_cost(path: np.ndarray, metric_weights: np.ndarray | None = None) -> flo
     return float(np.sum(np.sqrt((d * d) @ w)))
 
 
+@functools.lru_cache(maxsize=1024)
+def _bisection_levels(pieces: int) -> tuple[np.ndarray, ...]:
+    """The interior states 1..pieces-1 of a segment cut into `pieces`, grouped by bisection
+    depth: the middle index first, then the middles of the two halves, and so on (the order
+    of OMPL's discrete motion validator)."""
+    levels: list[list[int]] = []
+    frontier = [(0, pieces)]
+    while frontier:
+        nxt, level = [], []
+        for lo, hi in frontier:
+            if hi - lo < 2:
+                continue
+            mid = (lo + hi) // 2
+            level.append(mid)
+            nxt += [(lo, mid), (mid, hi)]
+        if level:
+            levels.append(level)
+        frontier = nxt
+    return tuple(np.array(lv, dtype=np.intp) for lv in levels)
+
+
 def interpolating_edges_valid(state_valid: StateValid, resolution: float) -> EdgesValid:
     """A batch edge check from a state check: each segment is tested at both ends and at
-    states no more than `resolution` apart (plain Euclidean, in state units), in bisection
-    order: the ends, then the midpoints, then the quarter points, ..., one `state_valid` call
-    per round over every edge still standing, so an edge blocked in its middle is dropped after
-    a few states instead of all of them (as OMPL's discrete motion validator does per edge;
-    measured on the thumb's problem, this is what made OMPL's first solutions 1.1-1.3x faster
-    than ours). The spacing is resolution-bounded dyadic, so it is at most as coarse as
-    `resolution`. It can miss obstacles thinner than that; an exact check is better where one
-    exists."""
+    evenly spaced states no more than `resolution` apart (plain Euclidean, in state units),
+    in bisection order: the ends, then the middle state, then the middles of the halves, ...,
+    one `state_valid` call per round over every edge still standing. An edge blocked in its
+    middle is dropped after a few states instead of all of them, as OMPL's discrete motion
+    validator does per edge (measured on the thumb's problem, checking every state made our
+    first solutions 1.1-1.3x slower than OMPL's). It can miss obstacles thinner than
+    `resolution`; an exact check is better where one exists."""
     if not (math.isfinite(resolution) and resolution > 0.0):
         raise ValueError(f"resolution must be finite and > 0, got {resolution}")
 
@@ -218,24 +242,23 @@ def interpolating_edges_valid(state_valid: StateValid, resolution: float) -> Edg
         a = np.atleast_2d(np.asarray(a, dtype=float))
         b = np.atleast_2d(np.asarray(b, dtype=float))
         d = b - a
-        lengths = np.linalg.norm(d, axis=1)
+        pieces = np.maximum(1, np.ceil(np.linalg.norm(d, axis=1) / resolution).astype(np.intp))
         ends = np.asarray(state_valid(np.vstack([a, b])), dtype=bool).reshape(-1)
         ok = ends[: len(a)] & ends[len(a) :]
-        spacing = lengths.copy()  # the gap between checked states along each edge
-        level = 0
+        levels = [_bisection_levels(int(n)) for n in pieces]
+        depth = 0
         while True:
-            todo = np.flatnonzero(ok & (spacing > resolution))
-            if not len(todo):
+            todo = [i for i in np.flatnonzero(ok) if depth < len(levels[i])]
+            if not todo:
                 return ok
-            level += 1
-            # The new states of this round: the odd multiples of 2^-level along each edge.
-            t = (2 * np.arange(2 ** (level - 1)) + 1) / 2.0**level
-            states = (a[todo, None, :] + t[None, :, None] * d[todo, None, :]).reshape(
-                -1, a.shape[1]
-            )
-            good = np.asarray(state_valid(states), dtype=bool).reshape(len(todo), len(t))
-            ok[todo] = good.all(axis=1)
-            spacing[todo] /= 2.0
+            idx = [levels[i][depth] for i in todo]
+            counts = np.array([len(x) for x in idx])
+            edge = np.repeat(np.array(todo), counts)
+            t = (np.concatenate(idx) / pieces[edge])[:, None]
+            good = np.asarray(state_valid(a[edge] + t * d[edge]), dtype=bool).reshape(-1)
+            starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
+            ok[todo] = np.logical_and.reduceat(good, starts)
+            depth += 1
 
     return edges_valid
 
@@ -299,6 +322,7 @@ def plan(
     rng: np.random.Generator | None = None,
     max_iterations: int | None = None,
     shortcut: bool = True,
+    improve_s: float | None = None,
 ) -> RRTStarResult:
     """Plan from `problem.start` to its goal within `budget_s` seconds on `clock`.
 
@@ -310,6 +334,8 @@ def plan(
     out-of-bounds start or goal point (checked even when a `goal_region` is also given) is a
     result with `solved` False and its `reason`; NaN inputs raise ValueError.
 
+    `improve_s` ends the search that long after its first solution (if the budget has not
+    ended it first): an anytime planner's later gains are small, and a grasp waits on it.
     `budget_s` 0 returns at once (no iterations); `max_iterations` counts samples drawn,
     including those rejected, and `max_nodes` bounds the tree (the start included).
     """
@@ -344,7 +370,9 @@ def plan(
 
     rng = np.random.default_rng(settings.seed) if rng is None else rng
     search = _Search(problem, settings, checks, rng)
-    reason, tfs = search.run(budget_s, clock, max_iterations)
+    if improve_s is not None and not (math.isfinite(improve_s) and improve_s >= 0.0):
+        raise ValueError(f"improve_s must be finite and >= 0, got {improve_s}")
+    reason, tfs = search.run(budget_s, clock, max_iterations, improve_s)
     return search.result(reason, tfs, shortcut)
 
 
@@ -388,7 +416,11 @@ class _Search:
             yield from xs
 
     def run(
-        self, budget_s: float, clock: Callable[[], float], max_iterations: int | None
+        self,
+        budget_s: float,
+        clock: Callable[[], float],
+        max_iterations: int | None,
+        improve_s: float | None = None,
     ) -> tuple[Reason, float | None]:
         p, checks = self.problem, self.checks
         w = np.asarray(p.metric_weights)
@@ -402,8 +434,11 @@ class _Search:
         tfs: float | None = None
         t0 = clock()
         while True:
-            if clock() - t0 >= budget_s:
+            elapsed = clock() - t0
+            if elapsed >= budget_s:
                 return Reason.BUDGET, tfs
+            if tfs is not None and improve_s is not None and elapsed >= tfs + improve_s:
+                return Reason.IMPROVED, tfs
             if self.count >= cap:
                 return Reason.MAX_NODES, tfs
             if max_iterations is not None and self.iterations >= max_iterations:
@@ -441,7 +476,7 @@ class _Search:
             # Choose parent: the cheapest neighbour that sees x_new. The batch form checks the
             # neighbours in cost order, _PARENT_CHUNK at a time, and stops at the first chunk
             # with a valid edge (checking all k at once cost 48 states per iteration on the
-            # thumb's problem, measured, most of them for edges no rewire would use); the
+            # thumb's problem, measured, most of them for edges no rewire would use), as the
             # single form stops at the first valid edge.
             if checks.batch:
                 known = np.full(len(near), -1, dtype=np.int8)  # -1 unchecked, 0 no, 1 yes

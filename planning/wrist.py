@@ -455,7 +455,8 @@ def plan_wrist_path(
         cost = float(problem.distance(problem.start, problem.goal))
         return WristPlan(poses, True, "direct", cost, 0.0)
     settings = dataclasses.replace(rrt, step_m=wrist.step_m, seed=int(seed))
-    result = plan(problem, settings, budget_s=budget_s, clock=clock)
+    # Anytime, but a grasp waits on it: improve for `improve_ms` after the first path.
+    result = plan(problem, settings, budget_s=budget_s, clock=clock, improve_s=rrt.improve_ms / 1e3)
     if not result.solved or result.path is None:
         return _unsolved(
             f"no collision-free wrist path to the pre-grasp ({result.reason}, "

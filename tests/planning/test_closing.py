@@ -7,6 +7,8 @@ capsules, independently of the sweep's probe points and batches."""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -34,6 +36,7 @@ SETTINGS = load_settings(env={})
 MODEL = HandModel.from_urdf(urdf_path("left"))
 STATE = worker_state(MODEL)
 TOL = 0.003
+KEYS = itertools.count()
 INDEX_JOINT = MODEL.fingers["index"].actuated_index[0]
 PARAMS = JobParams(
     touch_tolerance_m=TOL,
@@ -71,7 +74,7 @@ def cylinder(centre, radius=0.028, height=0.12) -> tuple[Primitive, dict]:
 def problem(prim: Primitive, plane: Plane | None = None) -> GraspProblem:
     points, normals = primitive_surface(prim, 0.003)
     return GraspProblem(
-        key=f"test-{id(prim)}-{id(plane)}",
+        key=f"test-{next(KEYS)}",  # unique: workers cache scenes by key
         points=readonly(points),
         normals=readonly(normals),
         bvh=BVH.build(points, 16),

@@ -435,3 +435,16 @@ def test_random_queries_in_the_wall_world(start, goal, seed: int) -> None:
     assert_valid_path(r, problem, WALL)
     assert_consistent_tree(r, problem)
     assert r.cost >= problem.distance(problem.start, problem.goal) * (1 - 1e-12)
+
+
+def test_improve_s_ends_the_search_after_the_first_solution() -> None:
+    clock = FakeClock(tick_s=1e-3)
+    r = plan(wall_problem(), UNIT, budget_s=5.0, clock=clock, improve_s=0.05)
+    assert r.solved and r.reason == Reason.IMPROVED
+    assert r.time_to_first_solution_s is not None
+    # One clock reading per iteration: the search ran 50 ms of fake time past the first path.
+    after = r.iterations * 1e-3 - r.time_to_first_solution_s
+    assert 0.05 - 2e-3 <= after <= 0.05 + 2e-3
+    assert r.iterations < 5000  # well before the 5 s budget
+    with pytest.raises(ValueError, match="improve_s"):
+        plan(wall_problem(), UNIT, budget_s=1.0, clock=FakeClock(), improve_s=-1.0)

@@ -13,9 +13,9 @@ from planning.hand_model import HandModel
 from service.eval.truth import box_surface, hand_penetration, object_sdf
 
 
-def placed(kind: str, centre=(0.0, 0.0, 0.0), R=np.eye(3), **shape) -> dict:
+def placed(kind: str, centre=(0.0, 0.0, 0.0), R=None, **shape) -> dict:
     T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, centre
+    T[:3, :3], T[:3, 3] = (np.eye(3) if R is None else R), centre
     return {"hand_T_obj": T.tolist(), "shape": {"kind": kind, **shape}}
 
 
