@@ -166,18 +166,29 @@ class _Boxes:
         self.hi = self.box_hi.max(axis=0)
         self._centre = np.ascontiguousarray(((self.box_lo + self.box_hi) / 2).T)  # (3, L)
         self._half = np.ascontiguousarray(((self.box_hi - self.box_lo) / 2).T)
-        # Each object keeps its own geometry alive (python-fcl holds a reference).
-        self._objects = [
-            fcl.CollisionObject(fcl.Box(*(b - a)), fcl.Transform(_AXES, (a + b) / 2))
-            for a, b in zip(self.box_lo, self.box_hi, strict=True)
-        ]
-        self._manager = fcl.DynamicAABBTreeCollisionManager()
-        self._manager.registerObjects(self._objects)
-        self._manager.setup()
+        self._fcl: tuple[list[fcl.CollisionObject], fcl.DynamicAABBTreeCollisionManager] | None
+        self._fcl = None
+
+    def _fcl_objects(
+        self,
+    ) -> tuple[list[fcl.CollisionObject], fcl.DynamicAABBTreeCollisionManager]:
+        """The leaves as FCL boxes in a dynamic AABB tree, made on first use: a scene used
+        only for point distances (the closing sweeps' probes) never pays for them."""
+        if self._fcl is None:
+            # Each object keeps its own geometry alive (python-fcl holds a reference).
+            objects = [
+                fcl.CollisionObject(fcl.Box(*(b - a)), fcl.Transform(_AXES, (a + b) / 2))
+                for a, b in zip(self.box_lo, self.box_hi, strict=True)
+            ]
+            manager = fcl.DynamicAABBTreeCollisionManager()
+            manager.registerObjects(objects)
+            manager.setup()
+            self._fcl = (objects, manager)
+        return self._fcl
 
     def collides(self, obj: fcl.CollisionObject) -> bool:
         data = fcl.CollisionData(request=_CREQ)
-        self._manager.collide(obj, data, _first_hit)
+        self._fcl_objects()[1].collide(obj, data, _first_hit)
         return bool(data.result.is_collision)
 
     def distance(self, query: _Query, bound: float = np.inf) -> float:
@@ -188,10 +199,11 @@ class _Boxes:
         False: FCL's distance is meaningless for overlapping shapes."""
         lower = self._lower_bounds(query)
         result = fcl.DistanceResult()
+        objects = self._fcl_objects()[0]
         for i in np.argsort(lower):
             if lower[i] >= min(result.min_distance, bound):
                 break
-            _both_ways(query.obj, self._objects[i], result)
+            _both_ways(query.obj, objects[i], result)
         d = float(result.min_distance)
         return max(d, 0.0) if d < bound else np.inf
 

@@ -294,7 +294,8 @@ def thumb_problem(
         upper=model.upper_act[idx],
         state_valid=valid,
         goal=np.asarray(q_goal, dtype=np.float64)[idx],
-        edges_valid=interpolating_edges_valid(valid, THUMB_EDGE_RESOLUTION_RAD),
+        # RRT* asks edges only between states it found valid (`thumb_path` checks its ends).
+        edges_valid=interpolating_edges_valid(valid, THUMB_EDGE_RESOLUTION_RAD, check_ends=False),
     )
 
 
@@ -319,8 +320,11 @@ def thumb_path(
     problem = thumb_problem(model, probes, world, q_start, q_goal)
     start, goal = problem.start, problem.goal
     assert problem.edges_valid is not None and goal is not None
-    if not problem.state_valid(start[None])[0]:
+    ends_valid = problem.state_valid(np.stack([start, goal]))
+    if not ends_valid[0]:
         return None, "the thumb touches something at its current joints"
+    if not ends_valid[1]:
+        return None, "the thumb's pre-shape touches something"
     if problem.edges_valid(start[None], goal[None])[0]:
         return np.stack([start, goal]), ""
     if budget_s <= 0.0:

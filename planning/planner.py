@@ -686,7 +686,11 @@ class GraspPlanner:
         self, choice: _Choice, problem: GraspProblem, touch_m: float
     ) -> dict[str, FingerPlan]:
         out = {}
-        seen_within = touch_m + self._point_radius_m
+        used = [f for f in FINGER_ORDER if choice.chosen.get(f) is not None]
+        contacts = np.array([choice.chosen[f].stop.contact_hand for f in used]).reshape(-1, 3)
+        reach = touch_m + self._point_radius_m
+        near = problem.bvh.nearest_within(contacts, reach)[1] <= reach
+        seen = {f: bool(v) for f, v in zip(used, near, strict=True)}
         for f in FINGER_ORDER:
             c = choice.chosen.get(f)
             tip_grasp = np.asarray(
@@ -708,7 +712,7 @@ class GraspPlanner:
                 gap_m=st.gap_m,
                 score=c.score,
                 terms=dict(c.terms),
-                seen=bool(problem.bvh.nearest(st.contact_hand)[1] <= seen_within),
+                seen=seen[f],
             )
         return out
 

@@ -226,15 +226,19 @@ def _bisection_levels(pieces: int) -> tuple[np.ndarray, ...]:
     return tuple(np.array(lv, dtype=np.intp) for lv in levels)
 
 
-def interpolating_edges_valid(state_valid: StateValid, resolution: float) -> EdgesValid:
+def interpolating_edges_valid(
+    state_valid: StateValid, resolution: float, *, check_ends: bool = True
+) -> EdgesValid:
     """A batch edge check from a state check: each segment is tested at both ends and at
     evenly spaced states no more than `resolution` apart (plain Euclidean, in state units),
     in bisection order: the ends, then the middle state, then the middles of the halves, ...,
     one `state_valid` call per round over every edge still standing. An edge blocked in its
     middle is dropped after a few states instead of all of them, as OMPL's discrete motion
     validator does per edge (measured on the thumb's problem, checking every state made our
-    first solutions 1.1-1.3x slower than OMPL's). It can miss obstacles thinner than
-    `resolution`; an exact check is better where one exists."""
+    first solutions 1.1-1.3x slower than OMPL's). With `check_ends` False the ends are taken
+    as valid: `plan` only asks for edges between states it has already found valid (the start,
+    the goal, accepted samples), so checking them again is a wasted round per edge. It can
+    miss obstacles thinner than `resolution`; an exact check is better where one exists."""
     if not (math.isfinite(resolution) and resolution > 0.0):
         raise ValueError(f"resolution must be finite and > 0, got {resolution}")
 
@@ -243,8 +247,11 @@ def interpolating_edges_valid(state_valid: StateValid, resolution: float) -> Edg
         b = np.atleast_2d(np.asarray(b, dtype=float))
         d = b - a
         pieces = np.maximum(1, np.ceil(np.linalg.norm(d, axis=1) / resolution).astype(np.intp))
-        ends = np.asarray(state_valid(np.vstack([a, b])), dtype=bool).reshape(-1)
-        ok = ends[: len(a)] & ends[len(a) :]
+        if check_ends:
+            ends = np.asarray(state_valid(np.vstack([a, b])), dtype=bool).reshape(-1)
+            ok = ends[: len(a)] & ends[len(a) :]
+        else:
+            ok = np.ones(len(a), dtype=bool)
         levels = [_bisection_levels(int(n)) for n in pieces]
         depth = 0
         while True:
