@@ -83,7 +83,8 @@ class Candidate:
     stop: Stop
     score: float
     terms: dict[str, float]
-    path: np.ndarray | None = None  # thumb: (k, 3) joint path from its start to q_preshape
+    path: np.ndarray | None = None  # thumb: (k, 3) joint path from its start to q_preshape,
+    # None for candidates the job ranked but had no time (or need) to plan a path to
 
 
 @dataclass(frozen=True, eq=False)
@@ -372,16 +373,23 @@ def _thumb(
     q_pre = [
         _preshape(model, s.q_act, THUMB_CLOSING_JOINT, prm.preshape_backoff_rad) for s in touching
     ]
-    ranked = _score(job, touching, q_pre)[: prm.max_candidates]
-    # Paths for the best candidates while time lasts; the selection uses only those with one.
+    ranked = _score(job, touching, q_pre)
+    # Paths for the best `max_candidates` while time lasts (each costs an edge check of some
+    # 70 states, or a search); the rest come back without one (path None), for the selection
+    # to complete should it need to go that far down (`path_for`).
     out: list[Candidate] = []
     notes: list[str] = []
     late = False
+    with_path = 0
     for k, cand in enumerate(ranked):
+        if with_path == prm.max_candidates or late:
+            out.append(cand)
+            continue
         left = deadline - clock()
         if left <= 0.0:
             late = True
-            break
+            out.append(cand)
+            continue
         # One candidate's RRT* may not eat the whole budget: the next may have a direct path.
         share = left if k == len(ranked) - 1 else min(left, 0.4 * job.budget_s)
         path, why = thumb_path(
@@ -390,6 +398,33 @@ def _thumb(
         if path is None:
             notes.append(why)
             continue
+        with_path += 1
         out.append(dataclasses.replace(cand, path=readonly(path)))
-    note = "" if out else "; ".join(dict.fromkeys(notes)) or "no time for a thumb path"
+    note = "" if with_path else "; ".join(dict.fromkeys(notes)) or "no time for a thumb path"
     return out, late, note
+
+
+def path_for(
+    state: WorkerState,
+    job: FingerJob,
+    cand: Candidate,
+    budget_s: float,
+    clock: Callable[[], float] = time.perf_counter,
+) -> Candidate | None:
+    """`cand` with its thumb path planned now (itself when it has one); None when no path
+    is found in budget_s."""
+    if cand.path is not None:
+        return cand
+    world = state.world_for(job.problem)
+    path, _ = thumb_path(
+        state.model,
+        state.probes[THUMB],
+        world,
+        job.q_start,
+        cand.q_preshape,
+        job.params.rrt,
+        budget_s,
+        job.seed,
+        clock,
+    )
+    return None if path is None else dataclasses.replace(cand, path=readonly(path))

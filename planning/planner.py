@@ -55,6 +55,7 @@ from planning.finger_jobs import (
     FingerJob,
     FingerOutcome,
     JobParams,
+    path_for,
     run_finger_job,
     worker_state,
 )
@@ -254,6 +255,7 @@ class GraspPlanner:
         base_job = FingerJob(
             THUMB, problem, q0, params, s.budgets.finger_plan_ms / 1e3, request.seed
         )
+        self._base_job, self._deadline = base_job, deadline
         scenes: list[CollisionScene] = []
 
         def build_grasp_scene() -> None:
@@ -476,6 +478,13 @@ class GraspPlanner:
         budget = self.settings.params.grasp.max_combinations
         tried = 0
         for th in opposed:
+            if th.path is None:  # ranked below the job's planned paths: plan it here
+                left = self._deadline - self._clock()
+                if left <= 0.0:
+                    continue  # out of budget: only candidates that have a path count
+                th = path_for(self._state, self._base_job, th, left, self._clock)
+                if th is None:
+                    continue
             fingers = dict(curl)
             while tried < budget and len(fingers) >= tol.min_curl:
                 tried += 1
