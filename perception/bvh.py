@@ -511,9 +511,7 @@ class BVH:
             best_idx[r.take(win)] = self._leaf_slots[leaves.take(win), slot]
         return best_idx, np.sqrt(best2)
 
-    def nearest_within(
-        self, queries: np.ndarray, radius_m: float
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def nearest_within(self, queries: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
         """For each of M queries the nearest point within radius_m (closed ball): its index
         (-1 where there is none) and the distance (inf where there is none). Exact, like
         `nearest_batch`, but a flat pass: one (M, L) query-to-leaf box test, then the points of

@@ -58,9 +58,11 @@ _SAMPLE_CHUNK = 256
 # A rewire must win by more than floating-point noise, or equal-cost paths would flip parents
 # back and forth (and a zero-length edge could close a cycle).
 _REWIRE_REL_EPS = 1e-12
-# Parent candidates checked per batch call, cheapest first (see `_Search.run`). One at a
-# time was fastest on the thumb's problem (median first solution 35 ms, against 37 / 43 / 48
-# / 50 ms for 2 / 4 / 8 / 32): the cheapest neighbour usually sees the new state.
+# Parent candidates checked in the first batch call, cheapest first, each further call
+# twice as many (see `_Search.run`). One first was fastest on the thumb's problem, whose
+# checks are costly (median first solution 35 ms, against 37 / 43 / 48 / 50 ms for fixed
+# chunks of 2 / 4 / 8 / 32): the cheapest neighbour usually sees the new state; doubling
+# keeps the call count low where it does not (the box worlds' cheap exact checks).
 _PARENT_CHUNK = 1
 
 
@@ -488,13 +490,15 @@ class _Search:
             if checks.batch:
                 known = np.full(len(near), -1, dtype=np.int8)  # -1 unchecked, 0 no, 1 yes
                 pos = -1
-                for lo in range(0, len(near), _PARENT_CHUNK):
-                    hi = min(lo + _PARENT_CHUNK, len(near))
+                lo, chunk = 0, _PARENT_CHUNK
+                while lo < len(near):
+                    hi = min(lo + chunk, len(near))
                     seen = checks.edges(nodes[near[lo:hi]], x_new[None].repeat(hi - lo, axis=0))
                     known[lo:hi] = seen
                     if seen.any():
                         pos = lo + int(seen.argmax())  # the first True: `near` is cost-sorted
                         break
+                    lo, chunk = hi, 2 * chunk  # blocked: the rest in ever larger batches
                 if pos < 0:
                     continue
             else:
