@@ -190,6 +190,7 @@ class WristSettings:
     """Where the hand goes for a grasp (`planning.wrist`) and how its path there is searched."""
 
     palm_gap_m: float = field(metadata=bounds(ge=0.0, le=0.05))
+    table_clearance_m: float = field(metadata=bounds(ge=0.0, le=0.1))
     approach_clearance_m: float = field(metadata=bounds(gt=0.0, le=0.3))
     search_margin_m: float = field(metadata=bounds(ge=0.0, le=0.5))
     yaw_weight_m_per_rad: float = field(metadata=bounds(gt=0.0, le=1.0))
@@ -203,6 +204,7 @@ class GraspSelection:
     how far the search for one goes, and what the fallback and relaxation levels change."""
 
     reach_tolerance_m: float = field(metadata=bounds(ge=0.0, le=0.2))
+    max_reach_offset_m: float = field(metadata=bounds(ge=0.0, le=0.5))
     min_curl_contacts: int = field(metadata=bounds(ge=1, le=4))
     opposition_max_angle_deg: float = field(metadata=bounds(ge=0.0, le=90.0))
     touch_tolerance_m: float = field(metadata=bounds(gt=0.0, le=0.02))

@@ -5,8 +5,9 @@ The flow, each stage timed:
 
 1. **Wrist goal** (`planning.wrist.grasp_pose`): the hand pose that puts the object in the grasp
    region. With the wrist `fixed` (a worn prosthesis: the person holds the arm) the fingers are
-   planned from where the hand is, and an object farther than `reach_tolerance_m` from that pose
-   is `OutOfReach`, with the offset that would make it reachable. With the wrist `planned` the
+   planned from where the hand is; an object farther than `max_reach_offset_m` from that pose,
+   or one farther than `reach_tolerance_m` that no grasp is found for, is `OutOfReach`, with
+   the offset that would make it reachable. With the wrist `planned` the
    fingers are planned in the grasp frame and the wrist's path there comes last (step 5).
 2. **Per-finger planning** (`planning.finger_jobs`): one job per finger, each with its own
    deadline, in the pool's spawned workers (or inline without a pool). A finger whose job
@@ -96,6 +97,7 @@ class _Tolerances:
     min_curl: int
     opposition_cos: float
     reach_m: float
+    max_reach_m: float
     roll_steps: int
     pitch_steps: int
 
@@ -110,6 +112,7 @@ def tolerances(settings: PlanningSettings, relaxation: int) -> _Tolerances:
         min_curl=max(1, g.min_curl_contacts - (1 if relaxation >= 1 else 0)),
         opposition_cos=math.cos(angle),
         reach_m=g.reach_tolerance_m * s,
+        max_reach_m=g.max_reach_offset_m * s,
         roll_steps=max(1, round(g.thumb_roll_steps * s)),
         pitch_steps=max(1, round(g.thumb_pitch_steps * s)),
     )
@@ -222,21 +225,15 @@ class GraspPlanner:
             wanted = R.T @ (centre - np.asarray(goal.offset_m))
             offset = centre - wanted
             distance = float(np.linalg.norm(offset))
-            if distance > tol.reach_m:
+            if distance > tol.max_reach_m:
                 timings["total"] = (self._clock() - t0) * 1e3
-                mm = ", ".join(f"{v * 1e3:+.0f}" for v in offset)
-                return OutOfReach(
-                    f"the object is {distance * 1e3:.0f} mm from where this hand can grasp it "
-                    f"(tolerance {tol.reach_m * 1e3:.0f} mm): move the hand by ({mm}) mm in its "
-                    "own frame, or plan with the wrist",
-                    timings,
-                    offset_m=(float(offset[0]), float(offset[1]), float(offset[2])),
-                    distance_m=distance,
-                )
+                return self._out_of_reach(offset, timings, "beyond what the fingers can reach")
             hand_T_grasp = np.eye(4)
             hand_T_pregrasp = np.eye(4)
             problem = self._problem(scene, None)
         else:
+            distance = 0.0
+            offset = np.zeros(3)
             hand_T_grasp = np.asarray(goal.hand_T_grasp)
             hand_T_pregrasp = np.asarray(goal.hand_T_pregrasp)
             problem = self._problem(scene, np.linalg.inv(hand_T_grasp))
@@ -305,6 +302,9 @@ class GraspPlanner:
             t = mark("fallback", t)
         if choice is None:
             timings["total"] = (self._clock() - t0) * 1e3
+            if request.wrist == "fixed" and distance > tol.reach_m:
+                # Off-centre and no grasp from here: moving the hand is what would help.
+                return self._out_of_reach(offset, timings, "and no grasp was found from here")
             detail = "; ".join(f"{f}: {r}" for f, r in reasons.items() if r)
             return NoFeasibleGrasp(
                 "no collision-free grasp with the thumb against the fingers was found, the "
@@ -376,14 +376,27 @@ class GraspPlanner:
 
     # --- stages ----------------------------------------------------------------------------
 
+    def _out_of_reach(self, offset: np.ndarray, timings: dict[str, float], why: str) -> OutOfReach:
+        distance = float(np.linalg.norm(offset))
+        mm = ", ".join(f"{v * 1e3:+.0f}" for v in offset)
+        return OutOfReach(
+            f"the object is {distance * 1e3:.0f} mm from where this hand grasps best, {why}: "
+            f"move the hand by ({mm}) mm in its own frame, or plan with the wrist",
+            timings,
+            offset_m=(float(offset[0]), float(offset[1]), float(offset[2])),
+            distance_m=distance,
+        )
+
     def _grow_m(self, primitive: Primitive) -> float:
-        """How much the primitive's surfaces grow for the fingers: a box's extents come from
-        its extreme points (voxel centres, up to half a voxel inside its faces), a round
-        shape's radius from a least-squares fit, unbiased to within its residual."""
-        if primitive.kind == "box":
-            return self._point_radius_m
-        rms = float(primitive.rms_m)
-        return min(self._point_radius_m, rms) if math.isfinite(rms) else self._point_radius_m
+        """How much the primitive's surfaces grow for the fingers. Its points are voxel
+        centres: a box's extents come from its extreme ones (up to half a voxel inside its
+        faces) and the sphere fit came out about 1 mm small on the catalogue sphere, so both
+        grow by half a voxel; a cylinder's least-squares radius is within its residual (0.5 mm
+        measured), and growing it more would put its contacts 2-4 mm off the surface. Erring
+        outward costs a contact that much short; erring inward, a finger in the object."""
+        if primitive.kind == "cylinder" and math.isfinite(float(primitive.rms_m)):
+            return min(self._point_radius_m, float(primitive.rms_m))
+        return self._point_radius_m
 
     def _problem(self, scene: SceneModel, grasp_T_hand: np.ndarray | None) -> GraspProblem:
         assert scene.target is not None

@@ -204,6 +204,31 @@ def near_extent(target: ObjectModel, x_dir: np.ndarray) -> float:
     return float(np.abs(x_dir) @ half)
 
 
+def _clear_of_the_table(
+    model: HandModel, R: np.ndarray, t: np.ndarray, plane: Plane, clearance_m: float
+) -> np.ndarray:
+    """t moved along the support normal, if need be, so that the hand at (R, t), open or
+    with its four fingers curled, keeps `clearance_m` from the plane: an object shorter than
+    the nominal grasp height would otherwise pull the hand down into the table (the centre
+    wants the nominal y; the pinky is 26 mm above the table there)."""
+    n = np.asarray(plane.normal, dtype=float)
+    norm = float(np.linalg.norm(n))
+    n, d = n / norm, float(plane.offset) / norm
+    lowest = np.inf
+    curled = model.neutral()
+    curled[3:] = model.upper_act[3:]
+    for q in (model.neutral(), curled):
+        shape = model.hand_shape(q)
+        ends = np.vstack([shape.seg_a, shape.seg_b]) @ R.T
+        radii = np.concatenate([shape.radii, shape.radii])
+        lowest = min(lowest, float((ends @ n - radii).min()))
+        for box_T, half in zip(shape.box_T, shape.box_half, strict=True):
+            reach = np.abs((R @ box_T[:3, :3]).T @ n) @ half
+            lowest = min(lowest, float((R @ box_T[:3, 3]) @ n - reach))
+    need = clearance_m - (lowest + float(n @ t) + d)
+    return t + need * n if need > 0.0 else t
+
+
 def grasp_pose(
     target: ObjectModel,
     plane_hand: Plane | None,
@@ -214,7 +239,8 @@ def grasp_pose(
     """The base pose that puts the target in the grasp region (module docstring). With R the
     yaw rotation and c the object's centre, the grasp frame wants the centre at
     g = (max(x_nominal, palm_front + palm_gap + near extent), y_nominal, z_nominal), so
-    c = R g + t and t = c - R g."""
+    c = R g + t and t = c - R g; then t moves up off the support plane if the hand would come
+    closer than `table_clearance_m` to it (a short object sits below the nominal y)."""
     c = np.asarray(target.centre_hand, dtype=float)
     if c.shape != (3,) or not np.all(np.isfinite(c)):
         raise ValueError(f"target.centre_hand must be a finite 3-vector, got {c}")
@@ -229,9 +255,12 @@ def grasp_pose(
         float(nominal[0]), palm_front_x(model) + wrist.palm_gap_m + near_extent(target, R[:, 0])
     )
     g = np.array([depth, nominal[1], nominal[2]])
+    t = c - R @ g
+    if plane_hand is not None:
+        t = _clear_of_the_table(model, R, t, plane_hand, wrist.table_clearance_m)
     grasp = np.eye(4)
     grasp[:3, :3] = R
-    grasp[:3, 3] = c - R @ g
+    grasp[:3, 3] = t
     back = np.eye(4)
     back[0, 3] = -wrist.approach_clearance_m
     pregrasp = grasp @ back

@@ -161,10 +161,15 @@ def test_translating_the_hand_equals_translating_the_scene_back(
     )
     pairs_m, d_m = _pairs_and_distance(moved, q, translate(t))
     pairs_s, d_s = _pairs_and_distance(shifted, q)
-    assert pairs_m == pairs_s
+    # The same contacts, except a link that just grazes a part, where rounding in the two
+    # ways of posing may tip the yes/no: such a link must be within 0.1 mm of the scene.
+    for link, _ in set(pairs_m) ^ set(pairs_s):
+        graze_m = moved.link_distances(q, [link], base_T=translate(t))[link].distance_m
+        graze_s = shifted.link_distances(q, [link])[link].distance_m
+        assert min(graze_m, graze_s) <= 1e-4, (link, graze_m, graze_s)
     # FCL's GJK distance to its cylinder is not exact (planning.collision's docstring): the
     # same geometry posed two ways has differed by up to 0.8 mm here, so the distances only
-    # have to agree to 1 mm; the contact pairs above are exact.
+    # have to agree to 1 mm.
     assert d_m == pytest.approx(d_s, abs=1e-3)
 
 

@@ -49,7 +49,7 @@ def test_a_planned_wrist_moves_the_hand_to_an_offset_object(
     graspd_bin: Path, tmp_path: Path
 ) -> None:
     frame = snapshot(
-        graspd_bin, tmp_path / "far", "--camera", "fixed", "--offset", "0.05", "-0.03", "0"
+        graspd_bin, tmp_path / "far", "--camera", "fixed", "--offset", "0.07", "-0.04", "0"
     )
     fixed = run(graspd_bin, "plan", str(frame), "--json")
     assert fixed.returncode == 1
