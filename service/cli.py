@@ -339,8 +339,9 @@ def build_parser() -> argparse.ArgumentParser:
         "demo",
         help="what `make demo` runs",
         description="The kinematic model closing the hand (fingertip positions, raw O7 "
-        "frames, a picture), then the real-time simulator over zenoh: a camera frame and a "
-        "scripted grasp, lift and hold of the cylinder, judged by the simulator's truth.",
+        "frames, a picture), then the real-time simulator over zenoh: a camera frame, "
+        "perception and a planned grasp, lift and hold of the cylinder, judged by the "
+        "simulator's truth.",
     )
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="folder for the picture")
     p.add_argument("--steps", type=int, default=6, help="steps from open to closed")

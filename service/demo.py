@@ -5,11 +5,12 @@
 2. The simulated hardware driven over zenoh: the real-time simulator starts in its own process
    with the paper's cylinder in the grasp region and connects to this process's zenoh endpoint
    (loopback, a free port), as hardware would connect to the daemon. Over the wire this
-   process reads a camera frame (saved as a frame directory and a picture), sets grip force
-   limits, pre-shapes the thumb, closes the hand, lifts the wrist 10 cm and holds, then reports
-   contact forces and, from the simulator's ground truth, whether the cylinder stayed put in
-   the hand. The grasp is a fixed choreography: perception and per-finger planning replace it
-   as they arrive.
+   process reads a camera frame (saved as a frame directory and a picture), perceives the
+   cylinder and plans a grasp of it (perception and the grasp planner, wrist fixed), streams
+   the plan's pre-shape and closing trajectories to the hand at 100 Hz, presses each touching
+   finger on under the grip force limit, lifts the wrist 10 cm and holds, then reports contact
+   forces and, from the simulator's ground truth, whether the cylinder stayed put in the hand.
+   The daemon (issue 6) will run this loop with real grip control and a zenoh API.
 """
 
 from __future__ import annotations
@@ -33,10 +34,6 @@ from service.sim_process import spawn_simulator, stop_process
 
 # Fraction of each actuated joint's range at the end of the kinematic closing motion.
 _CLOSED_FRACTION = np.array([0.85, 0.35, 0.9, 0.8, 0.8, 0.8, 0.8])
-# The scripted grasp of the cylinder (fractions of each joint's range): the thumb pre-shapes
-# beside the cylinder, then the fingers curl onto it and the thumb closes behind it.
-_THUMB_PRESHAPE = np.array([0.17, 0.51, 0.0, 0.0, 0.0, 0.0, 0.0])
-_GRASP = np.array([0.3, 0.9, 0.0, 1.0, 1.0, 1.0, 1.0])
 _LIFT_M = 0.10
 _HOLD_S = 3.0
 _WAIT_S = 60.0  # generous: the simulator starts in a few seconds
@@ -153,6 +150,69 @@ def _camera_picture(frame, path: Path) -> None:
     plt.close(fig)
 
 
+def _plan(settings: GraspdSettings, frame, positions_rad: np.ndarray):
+    """Perception and the grasp planner (wrist fixed, inline) on the camera's frame."""
+    from config.o7 import ACTUATED_JOINTS
+    from perception.pipeline import perceive
+    from planning.grasp_types import PlanRequest
+    from planning.planner import GraspPlanner
+    from service.perceive_cli import _hand_model, hand_shape_for
+
+    joints = dict(zip(ACTUATED_JOINTS, np.asarray(positions_rad).tolist(), strict=True))
+    scene = perceive(frame, settings.for_perception(), hand_shape_for(settings, joints)).scene
+    model = _hand_model(settings.hand.urdf, settings.hand.side)
+    planner = GraspPlanner(
+        settings.for_planning(),
+        model=model,
+        leaf_size=settings.perception.bvh_leaf_size,
+        point_radius_m=settings.perception.voxel_size_m / 2,
+    )
+    plan = planner.plan(scene, model.clamp(np.asarray(positions_rad)), PlanRequest())
+    if plan.ok:
+        print(
+            f"  perceived in {scene.timings_ms.get('total', float('nan')):.1f} ms, planned in "
+            f"{plan.timings_ms['total']:.1f} ms ({plan.mode}); contacts:"
+        )
+        for f, fp in plan.fingers.items():
+            where = (
+                "open"
+                if fp.contact_hand is None
+                else f"{fp.link} at ({', '.join(f'{v * 1e3:.0f}' for v in fp.contact_hand)}) mm"
+            )
+            print(f"    {f:<7} {where}")
+    return plan
+
+
+def _stream(hand, trajectory, period_s: float = 0.01) -> None:
+    """Send a trajectory's positions to the hand every `period_s`, in real time."""
+    t0 = time.monotonic()
+    while True:
+        t = time.monotonic() - t0
+        q, _, _ = trajectory.sample(min(t, trajectory.duration_s))
+        hand.command(q)
+        if t >= trajectory.duration_s:
+            return
+        time.sleep(period_s)
+
+
+# Past its planned touch, a finger's target moves on by this much: the torque-limited servo
+# stops it at the object and presses with the force limit.
+_SQUEEZE_RAD = 0.3
+
+
+def _squeeze(plan, settings: GraspdSettings) -> np.ndarray:
+    from planning.finger_jobs import CURL_FINGERS, THUMB_CLOSING_JOINT
+
+    limits = PositionMap.from_urdf(settings.hand.urdf)
+    q = np.array(plan.q_grasp)
+    for f, fp in plan.fingers.items():
+        if not fp.touching:
+            continue
+        j = THUMB_CLOSING_JOINT if f == "thumb" else 3 + CURL_FINGERS.index(f)
+        q[j] = min(q[j] + _SQUEEZE_RAD, limits.upper_rad[j])
+    return q
+
+
 def _wait(predicate, timeout_s: float = _WAIT_S):
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -195,17 +255,24 @@ def sim_part(settings: GraspdSettings, out_dir: Path) -> bool:
                 f"({frame.meta.get('renderer')} renderer) -> {frame_dir}, "
                 f"{out_dir / 'camera_front.png'}"
             )
-            limits = PositionMap.from_urdf(settings.hand.urdf)
-            lo, hi = np.asarray(limits.lower_rad), np.asarray(limits.upper_rad)
+            plan = _plan(settings, frame, hand.state().positions_rad)
+            if not plan.ok:
+                print(f"  no plan: {plan.code}: {plan.reason}")
+                return False
             force = settings.grip.levels_n[settings.grip.default_level]
             hand.set_force_limits([force] * 5)
-            hand.command(lo + _THUMB_PRESHAPE * (hi - lo))
-            time.sleep(0.8)
-            hand.command(lo + _GRASP * (hi - lo))
             threshold = settings.grip.contact_threshold_n
+            # The plan's trajectories streamed at 100 Hz (the O7's command rate), then each
+            # touching finger pressed on past its planned touch, under the force limit: the
+            # daemon's grip control does this properly (issue 6).
+            _stream(hand, plan.preshape_trajectory)
+            _stream(hand, plan.close_trajectory)
+            hand.command(_squeeze(plan, settings))
+            touching_fingers = sum(fp.touching for fp in plan.fingers.values())
 
             def touching() -> bool | None:
-                return np.count_nonzero(hand.state().contact_n >= threshold) >= 4 or None
+                n = np.count_nonzero(hand.state().contact_n >= threshold)
+                return n >= min(3, touching_fingers) or None
 
             _wait(touching)
             time.sleep(1.0)
@@ -245,8 +312,8 @@ def sim_part(settings: GraspdSettings, out_dir: Path) -> bool:
                 f"{after_status['hand_touches_table']}"
             )
             print(
-                "  result: " + ("HELD" if held else "DROPPED") + " (a scripted grasp; the "
-                "planner replaces the choreography)"
+                "  result: " + ("HELD" if held else "DROPPED") + " (perceived, planned, "
+                "streamed; the daemon's grip control comes with issue 6)"
             )
             return held
         finally:

@@ -99,3 +99,5 @@ def test_demo_prints_the_closing_and_saves_a_picture(graspd_bin: Path, tmp_path:
     assert rows[0].rstrip().endswith("[255, 255, 255, 255, 255, 255, 255]")
     with Image.open(tmp_path / "hand_closing.png") as img:
         assert img.width > 400 and img.height > 300
+    # The simulated part perceives, plans and holds the cylinder (the simulator's truth).
+    assert "planned in" in out.stdout and "result: HELD" in out.stdout
