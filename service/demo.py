@@ -156,11 +156,11 @@ def _plan(settings: GraspdSettings, frame, positions_rad: np.ndarray):
     from perception.pipeline import perceive
     from planning.grasp_types import PlanRequest
     from planning.planner import GraspPlanner
-    from service.perceive_cli import _hand_model, hand_shape_for
+    from service.perceive_cli import hand_model, hand_shape_for
 
     joints = dict(zip(ACTUATED_JOINTS, np.asarray(positions_rad).tolist(), strict=True))
     scene = perceive(frame, settings.for_perception(), hand_shape_for(settings, joints)).scene
-    model = _hand_model(settings.hand.urdf, settings.hand.side)
+    model = hand_model(settings)
     planner = GraspPlanner(
         settings.for_planning(),
         model=model,

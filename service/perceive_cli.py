@@ -44,24 +44,37 @@ def add_parser(sub: argparse._SubParsersAction, add_config_args, func) -> None:
 
 
 @functools.lru_cache(maxsize=4)
-def _hand_model(urdf: Path, side: str):
+def _cached_model(urdf: Path, side: str):
     from planning.hand_model import HandModel
 
     return HandModel.from_urdf(urdf, side)
 
 
-def hand_shape_for(settings: GraspdSettings, positions: dict[str, float] | None):
-    """The hand's geometry at the recorded joint state (None when the frame has none)."""
+def hand_model(settings: GraspdSettings):
+    """The configured hand's model, loaded once per process."""
+    return _cached_model(settings.hand.urdf, settings.hand.side)
+
+
+def recorded_joints(model, positions: dict[str, float] | None) -> np.ndarray:
+    """The 7 actuated joints of a frame's recorded hand state (names missing: their open
+    limit), clamped to the limits; the open hand when nothing was recorded."""
     if positions is None:
-        return None
-    model = _hand_model(settings.hand.urdf, settings.hand.side)
+        return model.neutral()
     q = np.array(
         [
             positions.get(n, lo)
             for n, lo in zip(model.actuated_joint_names, model.lower_act, strict=True)
         ]
     )
-    return model.hand_shape(model.clamp(q))
+    return model.clamp(q)
+
+
+def hand_shape_for(settings: GraspdSettings, positions: dict[str, float] | None):
+    """The hand's geometry at the recorded joint state (None when the frame has none)."""
+    if positions is None:
+        return None
+    model = hand_model(settings)
+    return model.hand_shape(recorded_joints(model, positions))
 
 
 def summary(result, frame) -> dict[str, object]:

@@ -97,18 +97,6 @@ def plan_json(result) -> dict[str, object]:
     return out
 
 
-def _start_joints(settings: GraspdSettings, model, positions: dict[str, float] | None):
-    if positions is None:
-        return model.neutral()
-    q = np.array(
-        [
-            positions.get(n, lo)
-            for n, lo in zip(model.actuated_joint_names, model.lower_act, strict=True)
-        ]
-    )
-    return model.clamp(q)
-
-
 def run(args: argparse.Namespace, settings: GraspdSettings) -> int:
     from drivers.frame_dir import FrameDirError, read_frame_dir
     from perception.pipeline import perceive
@@ -116,15 +104,15 @@ def run(args: argparse.Namespace, settings: GraspdSettings) -> int:
     from planning.grasp_types import PlanRequest
     from planning.planner import GraspPlanner
     from planning.pool import PoolStartError, WorkerPool
-    from service.perceive_cli import _hand_model, hand_shape_for
+    from service.perceive_cli import hand_model, hand_shape_for, recorded_joints
 
     try:
         record = read_frame_dir(args.dir)
     except FrameDirError as exc:
         print(f"graspd plan: {exc}", file=sys.stderr)
         return EXIT_CONFIG
-    model = _hand_model(settings.hand.urdf, settings.hand.side)
-    q0 = _start_joints(settings, model, record.hand_positions_rad)
+    model = hand_model(settings)
+    q0 = recorded_joints(model, record.hand_positions_rad)
     perception = perceive(
         record.frame,
         settings.for_perception(),
