@@ -361,7 +361,7 @@ class _HandShapes:
         )
 
 
-_SELF_PAIRS: dict[str, np.ndarray] = {}
+_SELF_PAIRS: dict[str, tuple[np.ndarray, tuple[tuple[str, str], ...]]] = {}
 
 
 @functools.lru_cache(maxsize=8)
@@ -444,13 +444,11 @@ class CollisionScene:
         # open pose): computed once per URDF and process, as every plan builds new scenes.
         key = str(model.urdf_path)
         if key not in _SELF_PAIRS:
-            _SELF_PAIRS[key] = self._allowed_self_pairs()
-        self._self_pairs = _SELF_PAIRS[key]
-        self.self_collision_pairs: tuple[tuple[str, str], ...] = tuple(
-            dict.fromkeys(
-                (self._hand.shape_link[a], self._hand.shape_link[b]) for a, b in self._self_pairs
-            )
-        )
+            pairs = self._allowed_self_pairs()
+            links = self._hand.shape_link
+            names = tuple(dict.fromkeys((links[a], links[b]) for a, b in pairs))
+            _SELF_PAIRS[key] = (pairs, names)
+        self._self_pairs, self.self_collision_pairs = _SELF_PAIRS[key]
         """The link pairs `self_collision` checks (different fingers, and the palm against
         finger links not attached to it, minus pairs already touching at the open pose)."""
 

@@ -600,8 +600,9 @@ class GraspPlanner:
         except TrajectoryError:
             return THUMB, None
         for traj, allowed in ((pre_traj, set()), (close_traj, touching)):
+            # Its ends are q0 (where the hand is), q_pre and q_grasp (checked above).
             bad = self._trajectory_conflict(
-                traj, scene, {f: score.get(f, -np.inf) for f in allowed}
+                traj, scene, {f: score.get(f, -np.inf) for f in allowed}, ends=False
             )
             if bad:
                 culprit = bad[0]
@@ -638,10 +639,17 @@ class GraspPlanner:
         return None
 
     def _trajectory_conflict(
-        self, traj: JointTrajectory, scene: CollisionScene, touching: Mapping[str, float]
+        self,
+        traj: JointTrajectory,
+        scene: CollisionScene,
+        touching: Mapping[str, float],
+        *,
+        ends: bool = True,
     ) -> tuple[str, ...]:
-        """The fingers in conflict at sampled states of traj (empty: none)."""
-        for t in np.linspace(0.0, traj.duration_s, _TRAJECTORY_CHECKS):
+        """The fingers in conflict at sampled states of traj (empty: none); without `ends`
+        only the states between its start and its end (the caller checked those)."""
+        times = np.linspace(0.0, traj.duration_s, _TRAJECTORY_CHECKS)
+        for t in times if ends else times[1:-1]:
             q, _, _ = traj.sample(float(t))
             culprit = self._conflict_at(self.model.clamp(q), scene, set(touching), touching)
             if culprit is not None:
