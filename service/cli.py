@@ -133,6 +133,22 @@ def cmd_bench(args: argparse.Namespace) -> int:
     notes: list[str] = []
     if args.target == "perception":
         return _bench_perception(args, settings)
+    if args.target == "control":
+        from service.bench import control_bench
+
+        rows_c, notes = control_bench.run(settings, args.seconds)
+        if args.json:
+            out = {
+                "bench": "control",
+                "rows": [{"case": n, **s.as_dict()} for n, s in rows_c],
+                "notes": notes,
+            }
+            print(json.dumps(out, indent=2))
+        else:
+            print(control_bench.table(rows_c))
+            for note in notes:
+                print(note)
+        return 0
     if args.target == "model":
         from service.bench import model_bench
 
@@ -286,14 +302,25 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "target",
-        choices=["model", "sim", "perception", "bvh", "ik", "rrt", "trajectory", "planning"],
+        choices=[
+            "model",
+            "sim",
+            "perception",
+            "bvh",
+            "ik",
+            "rrt",
+            "trajectory",
+            "planning",
+            "control",
+        ],
         help="model: FK and Jacobian call times; sim: render time per frame (EGL "
         "and tiny, each camera) and lock-step physics step time; perception: the pipeline "
         "on simulated frames, per stage, scored against ground truth; bvh: BVH queries "
         "against scipy's cKDTree; ik: DLS IK per finger; rrt: the project's RRT* (time to "
         "first solution, cost at budgets); trajectory: Ruckig segments and the online tracker; "
         "planning: the grasp planner on the paper's scenes (wrist fixed) and offset scenes "
-        "(wrist planned), pool and inline, judged by the simulator's truth",
+        "(wrist planned), pool and inline, judged by the simulator's truth; control: the control "
+        "loop's period error and overruns, idle and beside perception and planning",
     )
     p.add_argument(
         "--n",
@@ -317,6 +344,9 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=20,
         help="planning: seeds per problem in the OMPL side-by-side (default 20)",
+    )
+    p.add_argument(
+        "--seconds", type=float, default=20.0, help="control: seconds per case (default 20)"
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print JSON")

@@ -1,0 +1,307 @@
+"""The control loop: every tick (at most `control.rate_hz`) it reads the hand's state, checks
+safety, advances the jerk-limited tracker (Ruckig, `planning.trajectory.OnlineTracker`) and,
+at the hand's own rate (`control.hand_command_rate_hz`, the O7 takes about 100 Hz), writes the
+joint targets to the hand.
+
+Safety, per tick (each a `ControlEvent` for the supervisor, once per onset):
+- a hand state older than `stale_state_ms` (the hand or its link is gone): hold;
+- a joint fault reported by the hand: hold;
+- tracking error: a joint whose finger has no contact (`grip.contact_threshold_n`) more than
+  `tracking_error_max_rad` from its command (something the plan did not expect is in the way):
+  hold, and the supervisor replans;
+- an exception inside a tick: hold (the loop never dies on one).
+"Hold" stops every joint where it is commanded now, within the actuator limits: a fault never
+opens the hand. At start the loop reads the hand's actual state and holds it: it never
+commands the hand anywhere it is not.
+
+Commands come from other threads (the supervisor's asyncio loop) through a small locked inbox,
+applied at the start of the next tick: `set_target`, `follow` (waypoints, each reached at rest
+before the next: a plan's trajectory), `hold`. Events go out through `on_event`, called on the
+loop's thread (hand them to asyncio with `call_soon_threadsafe`).
+
+The loop runs on its own thread (`start` / `stop`), timed by `service.control.timing`;
+`tick()` is public so tests can drive it with an injected clock and no thread.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+
+from config import GraspdSettings
+from config.o7 import ACTUATED_JOINTS, FINGER_ACTUATED, FINGERS
+from drivers.interfaces import Hand
+from drivers.types import HandState
+from planning.trajectory import OnlineTracker, TrackerStatus
+from service.control.timing import PeriodicTimer, TimingStats
+
+# The GIL switch interval while the loop runs: a stray Python thread would otherwise delay a
+# tick by up to the default 5 ms (the field notes).
+SWITCH_INTERVAL_S = 2e-4
+
+
+class EventKind(StrEnum):
+    STARTED = "started"
+    TARGET_REACHED = "target_reached"
+    STALE_STATE = "stale_state"
+    HAND_FAULT = "hand_fault"
+    TRACKING_ERROR = "tracking_error"
+    TICK_ERROR = "tick_error"
+    COMMAND_REFUSED = "command_refused"
+    REALTIME = "realtime"  # SCHED_FIFO granted or refused
+
+
+FAULTS = frozenset(
+    {EventKind.STALE_STATE, EventKind.HAND_FAULT, EventKind.TRACKING_ERROR, EventKind.TICK_ERROR}
+)
+
+
+@dataclass(frozen=True)
+class ControlEvent:
+    kind: EventKind
+    stamp_ns: int
+    detail: str = ""
+
+    @property
+    def is_fault(self) -> bool:
+        return self.kind in FAULTS
+
+
+# The finger each actuated joint belongs to (ACTUATED_JOINTS order), for the contact exemption.
+_JOINT_FINGER = np.array(
+    [
+        FINGERS.index(f)
+        for name in ACTUATED_JOINTS
+        for f, js in FINGER_ACTUATED.items()
+        if name in js
+    ]
+)
+
+
+class ControlLoop:
+    """See the module docstring. `joint_lower` / `joint_upper`: the actuated joints' limits."""
+
+    def __init__(
+        self,
+        hand: Hand,
+        settings: GraspdSettings,
+        joint_lower: Sequence[float],
+        joint_upper: Sequence[float],
+        *,
+        on_event: Callable[[ControlEvent], None] | None = None,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
+    ) -> None:
+        c = settings.control
+        self._hand = hand
+        self._period_s = 1.0 / c.rate_hz
+        self._spin_s = c.spin_us * 1e-6
+        self._decimation = max(1, round(c.rate_hz / c.hand_command_rate_hz))
+        self._stale_ns = int(c.stale_state_ms * 1e6)
+        self._track_max = c.tracking_error_max_rad
+        self._contact_n = settings.grip.contact_threshold_n
+        self._sched_fifo = c.sched_fifo
+        self._fifo_priority = c.fifo_priority
+        self._lower = np.array(joint_lower, dtype=np.float64)
+        self._upper = np.array(joint_upper, dtype=np.float64)
+        self._tracker = OnlineTracker(settings.actuators, self._period_s, self._lower, self._upper)
+        self._on_event = on_event or (lambda e: None)
+        self._clock_ns = clock_ns
+        self._lock = threading.Lock()
+        self._inbox: deque[tuple[str, object]] = deque()
+        self._waypoints: deque[np.ndarray] = deque()
+        self._active: set[EventKind] = set()  # faults currently on (reported once per onset)
+        self._moving = False
+        self._ticks = 0
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self.stats = TimingStats()
+        self.last_state: HandState | None = None
+
+    # --- commands (any thread) ---------------------------------------------------------------
+
+    def set_target(self, q: Sequence[float]) -> None:
+        self._post("target", np.array(q, dtype=np.float64))
+
+    def follow(self, waypoints: Sequence[Sequence[float]]) -> None:
+        """Go through the waypoints in order, each reached at rest before the next."""
+        self._post("follow", [np.array(w, dtype=np.float64) for w in waypoints])
+
+    def hold(self) -> None:
+        self._post("hold", None)
+
+    def _post(self, kind: str, value: object) -> None:
+        with self._lock:
+            self._inbox.append((kind, value))
+
+    @property
+    def commanded(self) -> np.ndarray:
+        """The joint command of the last tick (a copy)."""
+        return np.array(self._tracker.q)
+
+    @property
+    def faults(self) -> frozenset[EventKind]:
+        return frozenset(self._active)
+
+    # --- the loop ----------------------------------------------------------------------------
+
+    def begin(self, state: HandState) -> None:
+        """Take the hand's actual state as the start and hold it there."""
+        status = self._tracker.reset(state.positions_rad)
+        if status.is_error:
+            # Moving too fast to stop inside the limits, or outside them: hold where it is
+            # measured, at rest (the hand's own firmware brakes); still never open.
+            self._tracker.reset(np.clip(state.positions_rad, self._lower, self._upper))
+        self.last_state = state
+        self._emit(EventKind.STARTED, f"holding the measured state (tracker: {status.name})")
+
+    def tick(self) -> TrackerStatus:
+        """One control period (see the module docstring). Never raises."""
+        try:
+            return self._tick()
+        except Exception as exc:  # the loop must not die, and must not let go
+            self._tracker.hold()
+            self._fault(EventKind.TICK_ERROR, f"{type(exc).__name__}: {exc}")
+            return TrackerStatus.WORKING
+
+    def _tick(self) -> TrackerStatus:
+        now = self._clock_ns()
+        state = self._hand.state()
+        self.last_state = state
+        self._apply_inbox()
+        if now - state.stamp_ns > self._stale_ns:
+            self._fault(
+                EventKind.STALE_STATE, f"hand state {(now - state.stamp_ns) / 1e6:.0f} ms old"
+            )
+        else:
+            self._clear(EventKind.STALE_STATE)
+        if state.faulted:
+            bad = [f"{ACTUATED_JOINTS[i]}: {f!r}" for i, f in enumerate(state.faults) if f]
+            self._fault(EventKind.HAND_FAULT, ", ".join(bad))
+        else:
+            self._clear(EventKind.HAND_FAULT)
+        status = self._tracker.step()
+        self._check_tracking(state)
+        if status == TrackerStatus.FINISHED and self._moving:
+            if self._waypoints and not self._active:
+                self._accept(self._waypoints.popleft())
+            else:
+                self._moving = False
+                self._emit(EventKind.TARGET_REACHED, "")
+        if self._ticks % self._decimation == 0:
+            self._hand.command(np.array(self._tracker.q))
+        self._ticks += 1
+        return status
+
+    def _apply_inbox(self) -> None:
+        with self._lock:
+            items = list(self._inbox)
+            self._inbox.clear()
+        for kind, value in items:
+            if kind == "hold":
+                self._waypoints.clear()
+                self._tracker.hold()
+                self._moving = False
+            elif self._active:
+                self._emit(
+                    EventKind.COMMAND_REFUSED, f"{kind} refused during {sorted(self._active)}"
+                )
+            elif kind == "target":
+                self._waypoints.clear()
+                self._accept(value)  # type: ignore[arg-type]
+            elif kind == "follow":
+                self._waypoints = deque(value)  # type: ignore[arg-type]
+                if self._waypoints:
+                    self._accept(self._waypoints.popleft())
+
+    def _accept(self, q: np.ndarray) -> None:
+        status = self._tracker.set_target(q)
+        if status.is_error:
+            self._waypoints.clear()
+            self._emit(EventKind.COMMAND_REFUSED, f"target refused by the tracker: {status.name}")
+            return
+        self._moving = True
+
+    def _check_tracking(self, state: HandState) -> None:
+        free = state.contact_n[_JOINT_FINGER] < self._contact_n
+        err = np.abs(state.positions_rad - self._tracker.q)
+        bad = np.flatnonzero(free & (err > self._track_max))
+        if len(bad):
+            self._fault(
+                EventKind.TRACKING_ERROR,
+                f"joints {bad.tolist()} off their command by up to {err[bad].max():.2f} rad",
+            )
+
+    def _fault(self, kind: EventKind, detail: str) -> None:
+        if kind not in self._active:
+            self._active.add(kind)
+            self._waypoints.clear()
+            self._tracker.hold()
+            self._moving = False
+            self._emit(kind, detail)
+
+    def _clear(self, kind: EventKind) -> None:
+        # Stale state and hand faults clear themselves when the hand recovers; the loop keeps
+        # holding until the supervisor commands again. A tracking error stays until `hold`.
+        self._active.discard(kind)
+
+    def acknowledge(self) -> None:
+        """The supervisor has handled the faults (replanned): commands are accepted again."""
+        with self._lock:
+            self._active.clear()
+
+    def _emit(self, kind: EventKind, detail: str) -> None:
+        # A listener's bug must not stop the loop.
+        with contextlib.suppress(Exception):
+            self._on_event(ControlEvent(kind, self._clock_ns(), detail))
+
+    # --- the thread --------------------------------------------------------------------------
+
+    def start(self, first_state_timeout_s: float = 10.0) -> None:
+        """Read the hand's state (waiting up to the timeout for one), hold it, and run the loop
+        on its own thread. Raises TimeoutError when the hand gives no state."""
+        deadline = time.monotonic() + first_state_timeout_s
+        state = None
+        while state is None:
+            try:
+                state = self._hand.state()
+            except Exception:
+                if time.monotonic() > deadline:
+                    raise TimeoutError("the hand gave no state to start from") from None
+                time.sleep(0.01)
+        self.begin(state)
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="graspd-control", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        """End the loop's thread; the hand keeps its last targets (it holds)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+            self._thread = None
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def _run(self) -> None:
+        if self._sched_fifo:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self._fifo_priority))
+                self._emit(EventKind.REALTIME, f"SCHED_FIFO priority {self._fifo_priority}")
+            except (OSError, AttributeError) as exc:
+                self._emit(EventKind.REALTIME, f"SCHED_FIFO refused ({exc}); normal scheduling")
+        timer = PeriodicTimer(self._period_s, self._spin_s, stats=self.stats)
+        while not self._stop.is_set():
+            timer.wait()
+            self.tick()

@@ -1,0 +1,259 @@
+"""The control loop and its timer, driven by injected clocks (no wall-clock assertions).
+
+Truth: the actuator limits from config (commands must stay within them), the hand's own
+reported state (the loop must start by holding it), and hand-made faults."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import pytest
+
+from config import load_settings, urdf_path
+from config.o7 import ACTUATED_JOINTS
+from drivers.interfaces import Hand
+from drivers.types import HandState, JointFault
+from planning.hand_model import HandModel
+from service.control.loop import ControlLoop, EventKind
+from service.control.timing import PeriodicTimer
+
+SETTINGS = load_settings(env={})
+MODEL = HandModel.from_urdf(urdf_path("left"))
+LO, HI = MODEL.lower_act, MODEL.upper_act
+DT_NS = int(1e9 / SETTINGS.control.rate_hz)
+
+
+class FakeClock:
+    """Monotonic nanoseconds that advance one control period per `advance()`."""
+
+    def __init__(self) -> None:
+        self.t = 1_000_000_000
+
+    def __call__(self) -> int:
+        return self.t
+
+    def advance(self, ns: int = DT_NS) -> None:
+        self.t += ns
+
+
+class FakeHand(Hand):
+    """A hand whose joints go where commanded (unless blocked), with a settable contact
+    signal, faults and a frozen state stamp."""
+
+    def __init__(self, clock: FakeClock, q0: np.ndarray) -> None:
+        self.clock = clock
+        self.q = np.array(q0, dtype=float)
+        self.commands: list[np.ndarray] = []
+        self.blocked: dict[int, float] = {}
+        self.contact = np.zeros(5)
+        self.faults = (JointFault.NONE,) * 7
+        self.frozen_at: int | None = None
+
+    def command(self, positions_rad: np.ndarray) -> None:
+        self.commands.append(np.array(positions_rad))
+        self.q = np.array(positions_rad, dtype=float)
+        for j, v in self.blocked.items():
+            self.q[j] = v
+
+    def state(self) -> HandState:
+        stamp = self.clock() if self.frozen_at is None else self.frozen_at
+        return HandState(
+            stamp_ns=stamp,
+            positions_rad=self.q.copy(),
+            velocities_rad_s=np.zeros(7),
+            joint_names=ACTUATED_JOINTS,
+            full_positions_rad=self.q.copy(),
+            full_velocities_rad_s=np.zeros(7),
+            contact_n=self.contact.copy(),
+            faults=self.faults,
+        )
+
+    def set_force_limits(self, force_n) -> None:
+        pass
+
+
+def make(q0=None):
+    clock = FakeClock()
+    hand = FakeHand(clock, LO + 0.3 * (HI - LO) if q0 is None else q0)
+    events = []
+    loop = ControlLoop(hand, SETTINGS, LO, HI, on_event=events.append, clock_ns=clock)
+    loop.begin(hand.state())
+    return loop, hand, clock, events
+
+
+def run(loop: ControlLoop, clock: FakeClock, ticks: int) -> list:
+    out = []
+    for _ in range(ticks):
+        out.append(loop.tick())
+        clock.advance()
+    return out
+
+
+def test_it_starts_by_holding_the_measured_state() -> None:
+    q0 = LO + np.array([0.2, 0.5, 0.1, 0.7, 0.6, 0.5, 0.4]) * (HI - LO)
+    loop, hand, clock, events = make(q0)
+    run(loop, clock, 50)
+    assert events[0].kind == EventKind.STARTED
+    assert hand.commands and all(np.allclose(c, q0, atol=1e-12) for c in hand.commands)
+
+
+def test_a_target_is_reached_within_the_actuator_limits_at_the_hands_rate() -> None:
+    loop, hand, clock, events = make()
+    target = LO + 0.8 * (HI - LO)
+    loop.set_target(target)
+    statuses = run(loop, clock, 4000)
+    assert EventKind.TARGET_REACHED in [e.kind for e in events]
+    assert np.allclose(hand.commands[-1], target, atol=1e-9)
+    # 100 Hz commands from a 1 kHz loop: one every 10 ticks.
+    decimation = round(SETTINGS.control.rate_hz / SETTINGS.control.hand_command_rate_hz)
+    assert len(hand.commands) == -(-4000 // decimation)
+    # Speed between consecutive commands within the velocity limit.
+    dt = decimation / SETTINGS.control.rate_hz
+    speeds = np.abs(np.diff(np.array(hand.commands), axis=0)) / dt
+    assert speeds.max() <= SETTINGS.actuators.max_velocity_rad_s * (1 + 1e-6)
+    assert not any(s.is_error for s in statuses)
+
+
+def test_waypoints_are_followed_in_order() -> None:
+    loop, _hand, clock, events = make()
+    a, b = LO + 0.6 * (HI - LO), LO + 0.2 * (HI - LO)
+    loop.follow([a, b])
+    seen_a = False
+    for _ in range(8000):
+        loop.tick()
+        clock.advance()
+        seen_a |= bool(np.allclose(loop.commanded, a, atol=1e-6))
+    assert seen_a and np.allclose(loop.commanded, b, atol=1e-9)
+    assert [e.kind for e in events].count(EventKind.TARGET_REACHED) == 1
+
+
+def test_a_stale_state_holds_and_refuses_commands() -> None:
+    loop, hand, clock, events = make()
+    loop.set_target(LO + 0.9 * (HI - LO))
+    run(loop, clock, 100)
+    hand.frozen_at = clock()
+    run(loop, clock, int(SETTINGS.control.stale_state_ms) + 5)
+    assert EventKind.STALE_STATE in [e.kind for e in events]
+    run(loop, clock, 3000)
+    # Once stopped it stays (the hold brakes within the limits, then stays put).
+    assert np.allclose(loop.commanded, run_and_read(loop, clock, 100), atol=1e-12)
+    loop.set_target(LO)  # opening is refused while the fault is on
+    run(loop, clock, 50)
+    assert EventKind.COMMAND_REFUSED in [e.kind for e in events]
+    assert not np.allclose(loop.commanded, LO)
+
+
+def run_and_read(loop: ControlLoop, clock: FakeClock, ticks: int) -> np.ndarray:
+    run(loop, clock, ticks)
+    return loop.commanded
+
+
+def test_a_hand_fault_holds_the_grip() -> None:
+    loop, hand, clock, events = make()
+    loop.set_target(LO + 0.9 * (HI - LO))
+    run(loop, clock, 200)
+    hand.faults = (JointFault.NONE,) * 3 + (JointFault.OVER_CURRENT,) + (JointFault.NONE,) * 3
+    run(loop, clock, 1)
+    fault = [e for e in events if e.kind == EventKind.HAND_FAULT]
+    assert fault and "index_mcp_pitch" in fault[0].detail
+    stopped = run_and_read(loop, clock, 3000)
+    assert np.allclose(run_and_read(loop, clock, 200), stopped, atol=1e-12)
+    assert np.all(stopped >= LO + 0.3 * (HI - LO) - 0.05)  # it did not open
+
+
+def test_a_blocked_joint_without_contact_is_a_tracking_error_but_a_touching_one_is_not() -> None:
+    loop, hand, clock, events = make()
+    j = ACTUATED_JOINTS.index("index_mcp_pitch")
+    hand.blocked[j] = float(hand.q[j])
+    hand.contact[1] = 1.0  # the index presses on something: expected, no fault
+    loop.set_target(LO + 0.9 * (HI - LO))
+    run(loop, clock, 2000)
+    assert EventKind.TRACKING_ERROR not in [e.kind for e in events]
+    hand.contact[1] = 0.0  # blocked with no contact: something unplanned is in the way
+    run(loop, clock, 10)
+    assert EventKind.TRACKING_ERROR in [e.kind for e in events]
+
+
+def test_a_bad_target_is_refused_and_nothing_moves() -> None:
+    loop, _hand, clock, events = make()
+    before = loop.commanded
+    loop.set_target(np.full(7, np.nan))
+    run(loop, clock, 100)
+    assert EventKind.COMMAND_REFUSED in [e.kind for e in events]
+    assert np.allclose(loop.commanded, before)
+
+
+def test_a_tick_that_raises_holds() -> None:
+    loop, hand, clock, events = make()
+
+    def broken() -> HandState:
+        raise RuntimeError("bus error")
+
+    loop.set_target(LO + 0.9 * (HI - LO))
+    run(loop, clock, 100)
+    hand.state = broken  # type: ignore[method-assign]
+    run(loop, clock, 5)
+    assert any(e.kind == EventKind.TICK_ERROR and "bus error" in e.detail for e in events)
+
+
+class StepClock:
+    """A clock for the timer: each reading advances `step` seconds; sleeps advance it too."""
+
+    def __init__(self, step: float) -> None:
+        self.t, self.step, self.slept = 0.0, step, []
+
+    def __call__(self) -> float:
+        self.t += self.step
+        return self.t
+
+    def sleep(self, s: float) -> None:
+        self.slept.append(s)
+        self.t += s
+
+
+def test_the_timer_sleeps_then_spins_to_each_deadline() -> None:
+    clock = StepClock(1e-5)
+    timer = PeriodicTimer(1e-3, 2e-4, clock=clock, sleep=clock.sleep)
+    deadlines = [timer.wait() for _ in range(20)]
+    assert np.allclose(np.diff(deadlines), 1e-3)
+    # Each wait slept all but the spin margin (minus the clock's own step), then spun.
+    assert all(0.7e-3 <= s <= 0.8e-3 for s in clock.slept[1:])
+    s = timer.stats.summary()
+    assert s.ticks == 20 and s.overruns == 0 and s.max_us <= 10.0 + 1e-6
+
+
+def test_an_overrun_skips_the_missed_deadlines() -> None:
+    clock = StepClock(1e-5)
+    timer = PeriodicTimer(1e-3, 2e-4, clock=clock, sleep=clock.sleep)
+    d0 = timer.wait()
+    clock.t += 3.5e-3  # a 3.5 ms stall
+    d1 = timer.wait()
+    assert timer.stats.overruns == 1
+    # The missed deadlines are skipped (no burst of catch-up ticks), the phase kept: this tick
+    # fires at once for the last deadline passed, the next one on the grid.
+    assert d1 - d0 == pytest.approx(3e-3)
+    assert timer.stats.summary().max_us == pytest.approx(500.0, abs=50.0)  # + clock steps
+    assert timer.wait() - d1 == pytest.approx(1e-3)
+
+
+def test_the_thread_runs_and_stops_holding() -> None:
+    hand = FakeHand(FakeClock(), LO + 0.3 * (HI - LO))
+    hand.clock = time.monotonic_ns  # type: ignore[assignment]  (real time here)
+    events = []
+    fast = dataclasses.replace(
+        SETTINGS,
+        control=dataclasses.replace(SETTINGS.control, rate_hz=200.0, hand_command_rate_hz=100.0),
+    )
+    loop = ControlLoop(hand, fast, LO, HI, on_event=events.append)
+    loop.start()
+    try:
+        deadline = time.monotonic() + 10.0
+        while loop.stats.ticks < 20 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert loop.running and loop.stats.ticks >= 20
+    finally:
+        loop.stop()
+    assert not loop.running
+    assert all(np.allclose(c, LO + 0.3 * (HI - LO)) for c in hand.commands)
