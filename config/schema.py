@@ -272,6 +272,8 @@ class GripSettings:
     levels_n: dict[str, float] = field(metadata=bounds(gt=0.0, le=50.0))
     slip_step_n: float = field(metadata=bounds(ge=0.0, le=20.0))
     fault_force_scale: float = field(metadata=bounds(gt=0.0, le=1.0))
+    press_rad: float = field(metadata=bounds(gt=0.0, le=1.5))
+    slip_ticks: int = field(metadata=bounds(ge=1, le=1000))
 
     def check(self) -> Problems:
         if not self.levels_n:

@@ -7,10 +7,11 @@
    (loopback, a free port), as hardware would connect to the daemon. Over the wire this
    process reads a camera frame (saved as a frame directory and a picture), perceives the
    cylinder and plans a grasp of it (perception and the grasp planner, wrist fixed), streams
-   the plan's pre-shape and closing trajectories to the hand at 100 Hz, presses each touching
-   finger on under the grip force limit, lifts the wrist 10 cm and holds, then reports contact
-   forces and, from the simulator's ground truth, whether the cylinder stayed put in the hand.
-   The daemon (issue 6) will run this loop with real grip control and a zenoh API.
+   the plan's pre-shape and closing trajectories to the hand at 100 Hz, hands over to grip
+   control (`service.control.grip`: close to contact, press with the force limit, tighten on
+   slip), lifts the wrist 10 cm and holds, then reports contact forces and, from the
+   simulator's ground truth, whether the cylinder stayed put in the hand. The daemon (issue 6)
+   will run this through its control loop and a zenoh API.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from drivers import wire
 from drivers.frame_dir import write_frame_dir
 from drivers.o7_units import CAN_ORDER, PositionMap
 from planning.hand_model import HandModel
+from service.control.grip import GripController
 from service.sim_process import spawn_simulator, stop_process
 
 # Fraction of each actuated joint's range at the end of the kinematic closing motion.
@@ -195,22 +197,36 @@ def _stream(hand, trajectory, period_s: float = 0.01) -> None:
         time.sleep(period_s)
 
 
-# Past its planned touch, a finger's target moves on by this much: the torque-limited servo
-# stops it at the object and presses with the force limit.
-_SQUEEZE_RAD = 0.3
+class _Gripping:
+    """Grip control at the hand's 100 Hz: state in, targets and force limits out."""
 
+    def __init__(self, hand, grip: GripController) -> None:
+        self.hand, self.grip = hand, grip
+        self._force: list[float] | None = None
 
-def _squeeze(plan, settings: GraspdSettings) -> np.ndarray:
-    from planning.finger_jobs import CURL_FINGERS, THUMB_CLOSING_JOINT
+    def step(self):
+        out = self.grip.update(self.hand.state())
+        force = out.force_n.tolist()
+        if force != self._force:
+            self.hand.set_force_limits(force)
+            self._force = force
+        self.hand.command(out.targets_rad)
+        for event in out.events:
+            print(f"    grip: {event}")
+        return out
 
-    limits = PositionMap.from_urdf(settings.hand.urdf)
-    q = np.array(plan.q_grasp)
-    for f, fp in plan.fingers.items():
-        if not fp.touching:
-            continue
-        j = THUMB_CLOSING_JOINT if f == "thumb" else 3 + CURL_FINGERS.index(f)
-        q[j] = min(q[j] + _SQUEEZE_RAD, limits.upper_rad[j])
-    return q
+    def run_until(self, done, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not done(self.step()):
+            if time.monotonic() > deadline:
+                raise TimeoutError("the grip did not get there in time")
+            time.sleep(0.01)
+
+    def run_for(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.step()
+            time.sleep(0.01)
 
 
 def _wait(predicate, timeout_s: float = _WAIT_S):
@@ -262,20 +278,22 @@ def sim_part(settings: GraspdSettings, out_dir: Path) -> bool:
             force = settings.grip.levels_n[settings.grip.default_level]
             hand.set_force_limits([force] * 5)
             threshold = settings.grip.contact_threshold_n
+            limits = PositionMap.from_urdf(settings.hand.urdf)
+            lo, hi = limits.lower_rad, limits.upper_rad
             # The plan's trajectories streamed at 100 Hz (the O7's command rate), then each
             # touching finger pressed on past its planned touch, under the force limit: the
             # daemon's grip control does this properly (issue 6).
             _stream(hand, plan.preshape_trajectory)
             _stream(hand, plan.close_trajectory)
-            hand.command(_squeeze(plan, settings))
-            touching_fingers = sum(fp.touching for fp in plan.fingers.values())
-
-            def touching() -> bool | None:
-                n = np.count_nonzero(hand.state().contact_n >= threshold)
-                return n >= min(3, touching_fingers) or None
-
-            _wait(touching)
-            time.sleep(1.0)
+            # Grip control from here on: close to contact, then press with the force limit
+            # (and tighten on slip) at the hand's 100 Hz, through the lift and the hold.
+            grip = GripController(settings.grip, np.asarray(lo), np.asarray(hi))
+            grip.close(
+                plan.q_grasp, tuple(f for f, fp in plan.fingers.items() if fp.touching), force
+            )
+            gripping = _Gripping(hand, grip)
+            gripping.run_until(lambda out: out.holding, _WAIT_S)
+            gripping.run_for(1.0)
             contact = hand.state().contact_n
             print(
                 f"  closed ({settings.grip.default_level}, {force} N per finger): contact "
@@ -285,13 +303,13 @@ def sim_part(settings: GraspdSettings, out_dir: Path) -> bool:
             lifted = start.copy()
             lifted[2, 3] += _LIFT_M
             wrist.command_pose(lifted)
-            _wait(
-                lambda: True if np.linalg.norm(wrist.pose()[:3, 3] - lifted[:3, 3]) < 2e-3 else None
+            gripping.run_until(
+                lambda out: np.linalg.norm(wrist.pose()[:3, 3] - lifted[:3, 3]) < 2e-3, _WAIT_S
             )
             count = len(statuses)
             _wait(lambda: statuses[-1] if len(statuses) > count else None)
             before = np.asarray(statuses[-1]["objects"][0]["hand_T_obj"])
-            time.sleep(_HOLD_S)
+            gripping.run_for(_HOLD_S)
             count = len(statuses)
             after_status = _wait(lambda: statuses[-1] if len(statuses) > count else None)
             after = np.asarray(after_status["objects"][0]["hand_T_obj"])
@@ -313,7 +331,7 @@ def sim_part(settings: GraspdSettings, out_dir: Path) -> bool:
             )
             print(
                 "  result: " + ("HELD" if held else "DROPPED") + " (perceived, planned, "
-                "streamed; the daemon's grip control comes with issue 6)"
+                "streamed, gripped; the daemon itself comes with issue 6)"
             )
             return held
         finally:

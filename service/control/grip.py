@@ -1,0 +1,156 @@
+"""Grip control: close each finger until it feels the object, then hold it with a force, not a
+position.
+
+The O7 (and the simulated servo) holds a position target under a torque / current limit, so
+force is commanded as "a target past the contact, under the limit": the finger presses with
+the limit and moves no further. Per finger:
+
+- closing: its closing joint's target is the planned touch plus `press_rad`; the finger runs
+  until its contact signal c_i(t) reaches `contact_threshold_n` (the paper's c_thresh);
+- holding: the target is re-anchored `press_rad` past where the finger measured its contact,
+  so it keeps pressing there with the force limit; the fingers not in the plan stay open;
+- slip: a holding finger whose contact falls below half the threshold for `slip_ticks`
+  updates (contact lost, the object sliding out) has its force raised by `slip_step_n`, up to
+  the strongest level, and is reported; it keeps pressing;
+- faults: a finger with an over-current or over-temperature fault holds with
+  `fault_force_scale` of its force (never zero: a fault never opens the hand).
+
+`GripController.update(state)` is pure bookkeeping over one `HandState`: it returns the joint
+targets (for the control loop) and the per-finger force limits (for the hand), and the events.
+It runs at the hand's rate in the daemon (100 Hz), or lock-step in the evaluation's trials.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+
+from config.o7 import ACTUATED_JOINTS, FINGERS
+from config.schema import GripSettings
+from drivers.types import HandState, JointFault
+
+# Each finger's closing joint (the curl fingers' MCP pitch, the thumb's CMC yaw).
+CLOSING_JOINT = {
+    "thumb": ACTUATED_JOINTS.index("thumb_cmc_yaw"),
+    "index": ACTUATED_JOINTS.index("index_mcp_pitch"),
+    "middle": ACTUATED_JOINTS.index("middle_mcp_pitch"),
+    "ring": ACTUATED_JOINTS.index("ring_mcp_pitch"),
+    "pinky": ACTUATED_JOINTS.index("pinky_mcp_pitch"),
+}
+_FINGER_JOINTS = {
+    "thumb": [ACTUATED_JOINTS.index(n) for n in ACTUATED_JOINTS if n.startswith("thumb")],
+    **{f: [CLOSING_JOINT[f]] for f in FINGERS if f != "thumb"},
+}
+_WEAKENING = JointFault.OVER_CURRENT | JointFault.OVER_TEMPERATURE | JointFault.OVERLOAD
+
+
+class Phase(StrEnum):
+    IDLE = "idle"  # not part of the grasp: left where it is
+    CLOSING = "closing"
+    HOLDING = "holding"
+
+
+@dataclass
+class _Finger:
+    phase: Phase = Phase.IDLE
+    force_n: float = 0.0
+    quiet: int = 0  # consecutive updates with its contact below half the threshold
+    weakened: bool = False
+
+
+@dataclass(frozen=True)
+class GripOutput:
+    targets_rad: np.ndarray  # (7,) ACTUATED_JOINTS order
+    force_n: np.ndarray  # (5,) FINGERS order
+    events: tuple[str, ...] = ()
+    holding: bool = False  # every finger of the grasp is holding
+
+
+@dataclass
+class GripController:
+    """See the module docstring."""
+
+    settings: GripSettings
+    joint_lower: np.ndarray
+    joint_upper: np.ndarray
+    _fingers: dict[str, _Finger] = field(default_factory=lambda: {f: _Finger() for f in FINGERS})
+    _targets: np.ndarray | None = None
+    _max_force: float = 0.0
+
+    def close(self, q_grasp: np.ndarray, fingers: tuple[str, ...], force_n: float) -> None:
+        """Start closing `fingers` toward their planned touch in q_grasp (7,), pressing with
+        force_n each; the other fingers keep q_grasp's joints (the plan leaves them open)."""
+        if not np.isfinite(force_n) or force_n <= 0.0:
+            raise ValueError(f"force_n must be finite and > 0, got {force_n}")
+        unknown = [f for f in fingers if f not in FINGERS]
+        if unknown:
+            raise ValueError(f"unknown fingers {unknown}")
+        self._max_force = max(max(self.settings.levels_n.values()), force_n)
+        self._targets = np.clip(
+            np.array(q_grasp, dtype=np.float64), self.joint_lower, self.joint_upper
+        )
+        for f in FINGERS:
+            g = self._fingers[f] = _Finger()
+            if f in fingers:
+                g.phase, g.force_n = Phase.CLOSING, float(force_n)
+                j = CLOSING_JOINT[f]
+                self._targets[j] = min(
+                    self._targets[j] + self.settings.press_rad, self.joint_upper[j]
+                )
+
+    def phase(self, finger: str) -> Phase:
+        return self._fingers[finger].phase
+
+    def update(self, state: HandState) -> GripOutput:
+        if self._targets is None:
+            raise RuntimeError("close() first: there is no grasp to control")
+        thr = self.settings.contact_threshold_n
+        events: list[str] = []
+        for i, f in enumerate(FINGERS):
+            g = self._fingers[f]
+            c = float(state.contact_n[i])
+            j = CLOSING_JOINT[f]
+            if g.phase == Phase.CLOSING and c >= thr:
+                g.phase = Phase.HOLDING
+                # Press on from where the contact was felt, not from the plan's guess of it.
+                self._targets[j] = min(
+                    float(state.positions_rad[j]) + self.settings.press_rad, self.joint_upper[j]
+                )
+                events.append(f"{f}: contact {c:.1f} N")
+            elif g.phase == Phase.HOLDING:
+                g.quiet = g.quiet + 1 if c < 0.5 * thr else 0
+                if g.quiet == self.settings.slip_ticks:
+                    before = g.force_n
+                    g.force_n = min(g.force_n + self.settings.slip_step_n, self._max_force)
+                    self._targets[j] = min(
+                        self._targets[j] + 0.5 * self.settings.press_rad, self.joint_upper[j]
+                    )
+                    events.append(
+                        f"{f}: slip (contact {c:.1f} N), force {before:.1f} -> {g.force_n:.1f} N"
+                    )
+            faulted = (
+                any(int(state.faults[k]) & int(_WEAKENING) for k in _FINGER_JOINTS[f])
+                if state.faults
+                else False
+            )
+            if faulted and not g.weakened and g.phase != Phase.IDLE:
+                g.weakened = True
+                events.append(
+                    f"{f}: joint fault, holding with {self.settings.fault_force_scale:.0%} force"
+                )
+            elif not faulted:
+                g.weakened = False
+        idle_force = self.settings.levels_n[self.settings.default_level]
+        force = np.array(
+            [
+                (g.force_n * (self.settings.fault_force_scale if g.weakened else 1.0))
+                if g.phase != Phase.IDLE
+                else idle_force  # a finger left open moves freely under the default limit
+                for g in self._fingers.values()
+            ]
+        )
+        used = [g for g in self._fingers.values() if g.phase != Phase.IDLE]
+        holding = bool(used) and all(g.phase == Phase.HOLDING for g in used)
+        return GripOutput(self._targets.copy(), force, tuple(events), holding)

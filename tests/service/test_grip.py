@@ -1,0 +1,117 @@
+"""Grip control on hand-made hand states: closing to contact, holding with force past the
+contact, slip tightening within the strongest level, faults weakening (never opening)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from config import load_settings, urdf_path
+from config.o7 import ACTUATED_JOINTS, FINGERS
+from drivers.types import HandState, JointFault
+from planning.hand_model import HandModel
+from service.control.grip import CLOSING_JOINT, GripController, Phase
+
+SETTINGS = load_settings(env={})
+GRIP = SETTINGS.grip
+MODEL = HandModel.from_urdf(urdf_path("left"))
+LO, HI = MODEL.lower_act, MODEL.upper_act
+Q_GRASP = LO + np.array([0.0, 0.9, 0.0, 0.3, 0.35, 0.3, 0.25]) * (HI - LO)
+USED = ("thumb", "index", "middle", "ring")  # the pinky is left open by this plan
+FORCE = GRIP.levels_n["medium"]
+
+
+def state(q: np.ndarray, contact=(0, 0, 0, 0, 0), faults=None) -> HandState:
+    return HandState(
+        stamp_ns=0,
+        positions_rad=np.array(q, dtype=float),
+        velocities_rad_s=np.zeros(7),
+        joint_names=ACTUATED_JOINTS,
+        full_positions_rad=np.array(q, dtype=float),
+        full_velocities_rad_s=np.zeros(7),
+        contact_n=np.array(contact, dtype=float),
+        faults=faults or (JointFault.NONE,) * 7,
+    )
+
+
+def closing() -> GripController:
+    g = GripController(GRIP, LO, HI)
+    g.close(Q_GRASP, USED, FORCE)
+    return g
+
+
+def test_closing_aims_past_the_planned_touch_with_the_force_limit() -> None:
+    out = closing().update(state(Q_GRASP - 0.2))
+    for f in FINGERS:
+        j = CLOSING_JOINT[f]
+        if f in USED:
+            assert out.targets_rad[j] == pytest.approx(min(Q_GRASP[j] + GRIP.press_rad, HI[j]))
+            assert out.force_n[FINGERS.index(f)] == FORCE
+        else:
+            assert out.targets_rad[j] == pytest.approx(Q_GRASP[j])  # left as planned (open)
+    assert not out.holding
+
+
+def test_contact_anchors_the_press_where_the_finger_felt_it() -> None:
+    g = closing()
+    felt = Q_GRASP.copy()
+    j = CLOSING_JOINT["index"]
+    felt[j] -= 0.1  # the object is 0.1 rad nearer than planned
+    contact = [0.0] * 5
+    contact[FINGERS.index("index")] = GRIP.contact_threshold_n
+    out = g.update(state(felt, contact))
+    assert g.phase("index") == Phase.HOLDING and any("index: contact" in e for e in out.events)
+    assert out.targets_rad[j] == pytest.approx(felt[j] + GRIP.press_rad)
+    assert g.phase("middle") == Phase.CLOSING
+
+
+def test_holding_when_every_finger_of_the_grasp_touches() -> None:
+    g = closing()
+    contact = [1.0 if f in USED else 0.0 for f in FINGERS]
+    out = g.update(state(Q_GRASP, contact))
+    assert out.holding
+    assert g.phase("pinky") == Phase.IDLE
+
+
+def test_a_slip_tightens_within_the_strongest_level_and_is_reported_once() -> None:
+    g = closing()
+    touching = [1.0 if f in USED else 0.0 for f in FINGERS]
+    g.update(state(Q_GRASP, touching))
+    lost = list(touching)
+    lost[FINGERS.index("middle")] = 0.0
+    outs = [g.update(state(Q_GRASP, lost)) for _ in range(GRIP.slip_ticks)]
+    slips = [e for o in outs for e in o.events if "slip" in e]
+    assert len(slips) == 1 and slips[0].startswith("middle")
+    k = FINGERS.index("middle")
+    assert outs[-1].force_n[k] == pytest.approx(FORCE + GRIP.slip_step_n)
+    # Repeated slips never pass the strongest level.
+    for _ in range(50):
+        g.update(state(Q_GRASP, touching))
+        for _ in range(GRIP.slip_ticks):
+            out = g.update(state(Q_GRASP, lost))
+    assert out.force_n[k] == pytest.approx(max(GRIP.levels_n.values()))
+
+
+def test_an_over_current_fault_weakens_the_finger_but_never_opens_it() -> None:
+    g = closing()
+    touching = [1.0 if f in USED else 0.0 for f in FINGERS]
+    before = g.update(state(Q_GRASP, touching))
+    faults = [JointFault.NONE] * 7
+    faults[CLOSING_JOINT["ring"]] = JointFault.OVER_CURRENT
+    out = g.update(state(Q_GRASP, touching, tuple(faults)))
+    k = FINGERS.index("ring")
+    assert out.force_n[k] == pytest.approx(FORCE * GRIP.fault_force_scale) and out.force_n[k] > 0
+    assert np.allclose(out.targets_rad, before.targets_rad)  # the grip stays where it was
+    assert any("ring: joint fault" in e for e in out.events)
+    cleared = g.update(state(Q_GRASP, touching))
+    assert cleared.force_n[k] == pytest.approx(FORCE)
+
+
+def test_misuse_is_refused() -> None:
+    g = GripController(GRIP, LO, HI)
+    with pytest.raises(RuntimeError, match="close"):
+        g.update(state(Q_GRASP))
+    with pytest.raises(ValueError, match="force"):
+        g.close(Q_GRASP, USED, float("nan"))
+    with pytest.raises(ValueError, match="unknown"):
+        g.close(Q_GRASP, ("wrist",), FORCE)
