@@ -434,6 +434,15 @@ class PlanningSettings:
 
 
 @dataclass(frozen=True)
+class ApiSettings:
+    """The zenoh command API's limits (`service.api`)."""
+
+    max_payload_bytes: int = field(metadata=bounds(ge=64, le=1048576))
+    max_id_chars: int = field(metadata=bounds(ge=1, le=256))
+    id_cache: int = field(metadata=bounds(ge=1, le=100000))
+
+
+@dataclass(frozen=True)
 class GraspdSettings:
     hand: HandSettings
     actuators: ActuatorLimits
@@ -445,6 +454,7 @@ class GraspdSettings:
     control: ControlSettings
     grip: GripSettings
     zenoh: ZenohSettings
+    api: ApiSettings
     can: CanSettings
     sim: SimSettings
     source: str = ""
