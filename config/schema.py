@@ -255,6 +255,7 @@ class ControlSettings:
     fifo_priority: int = field(metadata=bounds(ge=1, le=99))
     hand_command_rate_hz: float = field(metadata=bounds(gt=0.0, le=1000.0))
     tracking_error_max_rad: float = field(metadata=bounds(gt=0.0, le=3.2))
+    tracking_lag_s: float = field(metadata=bounds(ge=0.0, le=1.0))
     stale_state_ms: float = field(metadata=bounds(gt=0.0, le=10000.0))
     approach_distance_min_m: float = field(metadata=bounds(ge=0.0, le=0.1))
 

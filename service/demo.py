@@ -6,8 +6,9 @@
    with the paper's cylinder in the grasp region and connects to this process's zenoh endpoint
    (loopback, a free port), as hardware would connect to the daemon. Over the wire this
    process reads a camera frame (saved as a frame directory and a picture), perceives the
-   cylinder and plans a grasp of it (perception and the grasp planner, wrist fixed), streams
-   the plan's pre-shape and closing trajectories to the hand at 100 Hz, hands over to grip
+   cylinder and plans a grasp of it (perception and the grasp planner, wrist fixed), runs the
+   plan's waypoints through the 1 kHz control loop (Ruckig, safety holds, 100 Hz to the
+   hand), hands over to grip
    control (`service.control.grip`: close to contact, press with the force limit, tighten on
    slip), lifts the wrist 10 cm and holds, then reports contact forces and, from the
    simulator's ground truth, whether the cylinder stayed put in the hand. The daemon (issue 6)
@@ -32,6 +33,7 @@ from drivers.frame_dir import write_frame_dir
 from drivers.o7_units import CAN_ORDER, PositionMap
 from planning.hand_model import HandModel
 from service.control.grip import GripController
+from service.control.loop import ControlLoop, EventKind
 from service.sim_process import spawn_simulator, stop_process
 
 # Fraction of each actuated joint's range at the end of the kinematic closing motion.
@@ -185,23 +187,18 @@ def _plan(settings: GraspdSettings, frame, positions_rad: np.ndarray):
     return plan
 
 
-def _stream(hand, trajectory, period_s: float = 0.01) -> None:
-    """Send a trajectory's positions to the hand every `period_s`, in real time."""
-    t0 = time.monotonic()
-    while True:
-        t = time.monotonic() - t0
-        q, _, _ = trajectory.sample(min(t, trajectory.duration_s))
-        hand.command(q)
-        if t >= trajectory.duration_s:
-            return
-        time.sleep(period_s)
+def _reached(events) -> bool | None:
+    for e in events:
+        if e.is_fault:
+            raise RuntimeError(f"the control loop holds on a fault: {e.kind}: {e.detail}")
+    return any(e.kind == EventKind.TARGET_REACHED for e in events) or None
 
 
 class _Gripping:
     """Grip control at the hand's 100 Hz: state in, targets and force limits out."""
 
-    def __init__(self, hand, grip: GripController) -> None:
-        self.hand, self.grip = hand, grip
+    def __init__(self, hand, grip: GripController, loop: ControlLoop) -> None:
+        self.hand, self.grip, self.loop = hand, grip, loop
         self._force: list[float] | None = None
 
     def step(self):
@@ -210,7 +207,10 @@ class _Gripping:
         if force != self._force:
             self.hand.set_force_limits(force)
             self._force = force
-        self.hand.command(out.targets_rad)
+        self.loop.set_target(out.targets_rad)
+        faults = sorted(self.loop.faults)
+        if faults:
+            raise RuntimeError(f"the control loop holds on a fault: {faults}")
         for event in out.events:
             print(f"    grip: {event}")
         return out
@@ -254,6 +254,7 @@ def sim_part(settings: GraspdSettings, out_dir: Path) -> bool:
         status_sub = z.declare_subscriber(
             keys.sim_status, lambda s: statuses.append(json.loads(s.payload.to_bytes()))
         )
+        loop: ControlLoop | None = None
         hand, camera, wrist = (
             RemoteHand(z, keys),
             RemoteCamera(z, keys, _WAIT_S),
@@ -280,18 +281,21 @@ def sim_part(settings: GraspdSettings, out_dir: Path) -> bool:
             threshold = settings.grip.contact_threshold_n
             limits = PositionMap.from_urdf(settings.hand.urdf)
             lo, hi = limits.lower_rad, limits.upper_rad
-            # The plan's trajectories streamed at 100 Hz (the O7's command rate), then each
-            # touching finger pressed on past its planned touch, under the force limit: the
-            # daemon's grip control does this properly (issue 6).
-            _stream(hand, plan.preshape_trajectory)
-            _stream(hand, plan.close_trajectory)
+            # The control loop (1 kHz, Ruckig, its safety checks; 100 Hz to the hand) starts
+            # by holding the hand where it is, then runs the plan's waypoints: the thumb's
+            # path to the pre-shape, then the touch.
+            events: list = []
+            loop = ControlLoop(hand, settings, lo, hi, on_event=events.append)
+            loop.start()
+            loop.follow([*plan.thumb_path[1:], plan.q_grasp])
+            _wait(lambda: _reached(events))
             # Grip control from here on: close to contact, then press with the force limit
             # (and tighten on slip) at the hand's 100 Hz, through the lift and the hold.
             grip = GripController(settings.grip, np.asarray(lo), np.asarray(hi))
             grip.close(
                 plan.q_grasp, tuple(f for f, fp in plan.fingers.items() if fp.touching), force
             )
-            gripping = _Gripping(hand, grip)
+            gripping = _Gripping(hand, grip, loop)
             gripping.run_until(lambda out: out.holding, _WAIT_S)
             gripping.run_for(1.0)
             contact = hand.state().contact_n
@@ -335,6 +339,8 @@ def sim_part(settings: GraspdSettings, out_dir: Path) -> bool:
             )
             return held
         finally:
+            if loop is not None:
+                loop.stop()  # the hand keeps its last targets: it holds
             status_sub.undeclare()
             for device in (hand, camera, wrist):
                 device.close()

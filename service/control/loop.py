@@ -4,11 +4,13 @@ at the hand's own rate (`control.hand_command_rate_hz`, the O7 takes about 100 H
 joint targets to the hand.
 
 Safety, per tick (each a `ControlEvent` for the supervisor, once per onset):
-- a hand state older than `stale_state_ms` (the hand or its link is gone): hold;
+- no new hand state for `stale_state_ms` (the hand or its link is gone; judged on the loop's
+  clock, as the hand stamps its states on its own): hold;
 - a joint fault reported by the hand: hold;
 - tracking error: a joint whose finger has no contact (`grip.contact_threshold_n`) more than
-  `tracking_error_max_rad` from its command (something the plan did not expect is in the way):
-  hold, and the supervisor replans;
+  `tracking_error_max_rad` (plus its commanded speed times `tracking_lag_s`, the lag of a servo
+  following a moving command) from its command: something the plan did not expect is in the
+  way: hold, and the supervisor replans;
 - an exception inside a tick: hold (the loop never dies on one).
 "Hold" stops every joint where it is commanded now, within the actuator limits: a fault never
 opens the hand. At start the loop reads the hand's actual state and holds it: it never
@@ -107,6 +109,7 @@ class ControlLoop:
         self._decimation = max(1, round(c.rate_hz / c.hand_command_rate_hz))
         self._stale_ns = int(c.stale_state_ms * 1e6)
         self._track_max = c.tracking_error_max_rad
+        self._track_lag_s = c.tracking_lag_s
         self._contact_n = settings.grip.contact_threshold_n
         self._sched_fifo = c.sched_fifo
         self._fifo_priority = c.fifo_priority
@@ -121,6 +124,8 @@ class ControlLoop:
         self._active: set[EventKind] = set()  # faults currently on (reported once per onset)
         self._moving = False
         self._ticks = 0
+        self._last_stamp: int | None = None
+        self._last_change_ns = 0
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.stats = TimingStats()
@@ -161,6 +166,7 @@ class ControlLoop:
             # measured, at rest (the hand's own firmware brakes); still never open.
             self._tracker.reset(np.clip(state.positions_rad, self._lower, self._upper))
         self.last_state = state
+        self._last_stamp, self._last_change_ns = state.stamp_ns, self._clock_ns()
         self._emit(EventKind.STARTED, f"holding the measured state (tracker: {status.name})")
 
     def tick(self) -> TrackerStatus:
@@ -177,10 +183,13 @@ class ControlLoop:
         state = self._hand.state()
         self.last_state = state
         self._apply_inbox()
-        if now - state.stamp_ns > self._stale_ns:
-            self._fault(
-                EventKind.STALE_STATE, f"hand state {(now - state.stamp_ns) / 1e6:.0f} ms old"
-            )
+        # Staleness is judged on this loop's clock by when the state last changed: the hand's
+        # stamp is on its own clock (the simulator's, a driver's), only compared with itself.
+        if state.stamp_ns != self._last_stamp:
+            self._last_stamp, self._last_change_ns = state.stamp_ns, now
+        if now - self._last_change_ns > self._stale_ns:
+            age_ms = (now - self._last_change_ns) / 1e6
+            self._fault(EventKind.STALE_STATE, f"no new hand state for {age_ms:.0f} ms")
         else:
             self._clear(EventKind.STALE_STATE)
         if state.faulted:
@@ -231,9 +240,13 @@ class ControlLoop:
         self._moving = True
 
     def _check_tracking(self, state: HandState) -> None:
+        # A servo following a moving command trails it by about its speed times the state's
+        # delay (link, servo response): the bound widens with the commanded speed by
+        # `tracking_lag_s`, so only an error beyond that lag is something in the way.
         free = state.contact_n[_JOINT_FINGER] < self._contact_n
         err = np.abs(state.positions_rad - self._tracker.q)
-        bad = np.flatnonzero(free & (err > self._track_max))
+        bound = self._track_max + np.abs(self._tracker.v) * self._track_lag_s
+        bad = np.flatnonzero(free & (err > bound))
         if len(bad):
             self._fault(
                 EventKind.TRACKING_ERROR,
