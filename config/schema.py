@@ -435,6 +435,16 @@ class PlanningSettings:
 
 
 @dataclass(frozen=True)
+class SupervisorSettings:
+    """The supervisor's watchdog (`service.supervisor`)."""
+
+    scene_fresh_ms: float = field(metadata=bounds(gt=0.0, le=60000.0))
+    max_replans: int = field(metadata=bounds(ge=0, le=20))
+    moved_bound_m: float = field(metadata=bounds(gt=0.0, le=0.5))
+    plan_late_ms: float = field(metadata=bounds(gt=0.0, le=60000.0))
+
+
+@dataclass(frozen=True)
 class ApiSettings:
     """The zenoh command API's limits (`service.api`)."""
 
@@ -456,6 +466,7 @@ class GraspdSettings:
     grip: GripSettings
     zenoh: ZenohSettings
     api: ApiSettings
+    supervisor: SupervisorSettings
     can: CanSettings
     sim: SimSettings
     source: str = ""
