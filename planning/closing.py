@@ -8,23 +8,28 @@ not only the tip: with coupled joints a finger wrapping a cylinder stops when it
 phalanx lands on the object, and no joint can push the tip further. The grip controller then
 holds it there with force, so the plan must say where the first touch happens.
 
-`sweep` finds that first touch for many postures at once, vectorised: each finger link is
-represented by points along its capsule's axis (`_PROBE_SPACING_M` apart) with the capsule's
-radius; a configuration touches a scene when some probe point's clearance (from
-`CollisionScene.point_clearance`, a numpy pass over the scene's boxes, primitive and plane) is
-within its radius. Each posture's closing joint is sampled coarsely from its start to its upper
-limit, and the first touching sample is refined by a second, finer batch, so a stop is within
-(range / coarse / fine) of the true first touch: 1.36 rad / 48 / 12 = 2.4 mrad on a curl
-finger, about 0.3 mm at its tip. Between probe points a capsule's surface can come closer than
-its probes by at most r - sqrt(r^2 - (s/2)^2), 0.13 mm at r = 9 mm and s = 3 mm: the stop can be
-that much inside a surface.
+`sweep` finds that first touch for many postures at once, vectorised, in three passes, each
+one numpy batch over all the postures. Each finger link is represented by points along its
+capsule's axis (`_PROBE_SPACING_M` apart) with the capsule's radius.
 
-Two scenes take part: the target (what the finger should land on) and the environment
-(obstacles and the support plane), each a `CollisionScene` built with inflate_m = 0, as the
-probes carry the hand's real radii. A finger that meets the environment before the target
-stops there, and the stop says so (`blocked_by`). The contact is the target point nearest the
-finger at the stop (from the target's BVH, the perceived points: the primitive's unseen back
-stops the finger but has no points to name).
+1. Envelope: the closing joint is sampled `COARSE_SAMPLES` times from the posture's value to
+   its upper limit against the target's envelope (its BVH leaf boxes and its primitive, a
+   `CollisionScene` and its `point_clearance`) and the environment (obstacles and the support
+   plane); the first touching sample is refined by `FINE_SAMPLES` more. The leaf boxes bound
+   the surface from outside, so this stop is never past the true touch.
+2. Exact: from there the joint closes on (at most `ADVANCE_RAD`, in `ADVANCE_STEPS` steps, then
+   `FINE_SAMPLES` within the touching one) against the measured surface, the perceived points
+   as balls of half a voxel, and the primitive: a leaf box bulges a few millimetres past a
+   curved surface, the points do not. The stop is within ADVANCE_RAD / ADVANCE_STEPS /
+   (FINE_SAMPLES + 1) = 2 mrad of the first touch, about 0.2 mm at a curl finger's tip.
+3. The stop's record: the contact is the object's surface point nearest the finger, the
+   nearest perceived point (with its normal) or the primitive's surface (the normal from its
+   distance field), whichever is nearer, so a contact on the unseen back is on the primitive.
+
+Between probe points a capsule's surface can come closer than its probes by at most
+r - sqrt(r^2 - (s/2)^2), 0.13 mm at r = 9 mm and s = 3 mm: the stop can be that much inside a
+surface. A finger that meets the environment before the target stops there, and the stop says
+so (`blocked_by`). The scenes are built with inflate_m = 0: the probes carry the hand's radii.
 
 Pure: arrays in, frozen dataclasses out.
 """
@@ -190,9 +195,10 @@ class Stop:
     q_act (7,): the configuration at the stop (only the finger's joints differ from the
     posture's start). touched: a link is within the touch tolerance of the target there;
     blocked_by: "target", "environment" or "" (closed to the joint limit without touching).
-    contact_hand / normal_hand: the target point nearest the finger and its normal; probe_hand:
-    the point of the finger's surface nearest it; approach_hand: that point's unit direction of
-    motion as the finger closes; gap_m: their distance (the finger's d_min); link: which link.
+    contact_hand / normal_hand: the object's surface point nearest the finger (a perceived
+    point or the primitive's surface) and its outward normal; probe_hand: the point of the
+    finger's surface nearest it; approach_hand: that point's unit direction of motion as the
+    finger closes; gap_m: the finger's surface gap to the object there; link: which link.
     env_gap_m: the finger's clearance to the environment at the stop.
     """
 
