@@ -526,9 +526,7 @@ def thumb_problems(
     planner takes it and no search runs). At most `per_scene` per placement, the longest
     first. Named "thumb-<offset>-<k>"."""
     from planning.finger_jobs import (
-        THUMB as THUMB_FINGER,
-    )
-    from planning.finger_jobs import (
+        THUMB,
         FingerJob,
         JobParams,
         run_finger_job,
@@ -554,14 +552,14 @@ def thumb_problems(
     for tag, offset in offsets_m.items():
         problem = cylinder_problem(centre + np.asarray(offset), model)
         world = state.world_for(problem)
-        job = FingerJob(THUMB_FINGER, problem, model.neutral(), params, budget_s=5.0)
+        job = FingerJob(THUMB, problem, model.neutral(), params, budget_s=5.0)
         cands = run_finger_job(state, job).candidates
         found = []
         for a in cands:
             for b in cands:
                 if a is b:
                     continue
-                probes = state.probes[THUMB_FINGER]
+                probes = state.probes[THUMB]
                 prob = thumb_problem(model, probes, world, a.q_grasp, b.q_preshape)
                 assert prob.edges_valid is not None and prob.goal is not None
                 if not prob.state_valid(prob.start[None])[0]:
