@@ -257,7 +257,6 @@ class ControlSettings:
     tracking_error_max_rad: float = field(metadata=bounds(gt=0.0, le=3.2))
     tracking_lag_s: float = field(metadata=bounds(ge=0.0, le=1.0))
     stale_state_ms: float = field(metadata=bounds(gt=0.0, le=10000.0))
-    approach_distance_min_m: float = field(metadata=bounds(ge=0.0, le=0.1))
 
     def check(self) -> Problems:
         if self.hand_command_rate_hz > self.rate_hz:
@@ -442,6 +441,38 @@ class SupervisorSettings:
     max_replans: int = field(metadata=bounds(ge=0, le=20))
     moved_bound_m: float = field(metadata=bounds(gt=0.0, le=0.5))
     plan_late_ms: float = field(metadata=bounds(gt=0.0, le=60000.0))
+    slip_bound_m: float = field(metadata=bounds(gt=0.0, le=0.5))
+    slip_frames: int = field(metadata=bounds(ge=1, le=100))
+
+
+@dataclass(frozen=True)
+class DaemonSettings:
+    """The daemon's processes and publications (`service.daemon`)."""
+
+    state_rate_hz: float = field(metadata=bounds(ge=1.0, le=1000.0))
+    telemetry_period_s: float = field(metadata=bounds(gt=0.0, le=60.0))
+    grip_rate_hz: float = field(metadata=bounds(gt=0.0, le=1000.0))
+    watchdog_rate_hz: float = field(metadata=bounds(gt=0.0, le=1000.0))
+    start_timeout_s: float = field(metadata=bounds(gt=0.0, le=600.0))
+    worker_heartbeat_s: float = field(metadata=bounds(gt=0.0, le=60.0))
+    worker_hang_s: float = field(metadata=bounds(gt=0.0, le=600.0))
+    plan_hang_s: float = field(metadata=bounds(gt=0.0, le=600.0))
+    restart_backoff_s: float = field(metadata=bounds(ge=0.0, le=60.0))
+    stop_timeout_s: float = field(metadata=bounds(gt=0.0, le=120.0))
+    wrist_reached_m: float = field(metadata=bounds(gt=0.0, le=0.1))
+    wrist_reached_rad: float = field(metadata=bounds(gt=0.0, le=1.0))
+    wrist_waypoint_timeout_s: float = field(metadata=bounds(gt=0.0, le=600.0))
+    resume_min_contacts: int = field(metadata=bounds(ge=1, le=5))
+    sim_objects: tuple[str, ...]
+    sim_camera: str
+
+    def check(self) -> Problems:
+        if self.worker_hang_s <= self.worker_heartbeat_s:
+            yield "worker_hang_s", "must exceed worker_heartbeat_s (a live worker beats faster)"
+        if not self.sim_objects:
+            yield "sim_objects", "must name at least one object (the first is the target)"
+        if self.sim_camera not in ("default", "front", "wrist", "top", "fixed"):
+            yield "sim_camera", "must be default (camera.mount), front, wrist, top or fixed"
 
 
 @dataclass(frozen=True)
@@ -467,6 +498,7 @@ class GraspdSettings:
     zenoh: ZenohSettings
     api: ApiSettings
     supervisor: SupervisorSettings
+    daemon: DaemonSettings
     can: CanSettings
     sim: SimSettings
     source: str = ""

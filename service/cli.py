@@ -239,6 +239,12 @@ def cmd_plan(args: argparse.Namespace) -> int:
     return plan_cli.run(args, settings_of(args))
 
 
+def cmd_run(args: argparse.Namespace) -> int:
+    from service.daemon import run_cli
+
+    return run_cli.run(args, settings_of(args))
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from service import demo
 
@@ -364,6 +370,10 @@ def build_parser() -> argparse.ArgumentParser:
     from service import plan_cli
 
     plan_cli.add_parser(sub, add_config_args, cmd_plan)
+
+    from service.daemon import run_cli
+
+    run_cli.add_parser(sub, add_config_args, cmd_run)
 
     p = sub.add_parser(
         "demo",

@@ -15,7 +15,7 @@ from drivers.interfaces import Camera, DeviceError, Hand, Wrist
 from drivers.types import HandState, RGBDFrame
 
 
-class _Latest:
+class Latest:
     """The newest decoded sample of a subscription, with a way to wait for a newer one."""
 
     def __init__(self, session: zenoh.Session, key: str, decode) -> None:
@@ -52,7 +52,7 @@ class _Latest:
 
 class RemoteHand(Hand):
     def __init__(self, session: zenoh.Session, keys: wire.DeviceKeys) -> None:
-        self._state = _Latest(session, keys.hand_state, wire.decode_hand_state)
+        self._state = Latest(session, keys.hand_state, wire.decode_hand_state)
         self._cmd = session.declare_publisher(keys.hand_command)
         self._force = session.declare_publisher(keys.hand_force_limits)
 
@@ -92,7 +92,7 @@ class RemoteCamera(Camera):
     def __init__(
         self, session: zenoh.Session, keys: wire.DeviceKeys, timeout_s: float = 2.0
     ) -> None:
-        self._frames = _Latest(session, keys.camera_frame, wire.decode_frame)
+        self._frames = Latest(session, keys.camera_frame, wire.decode_frame)
         self._seen = 0
         self._timeout_s = timeout_s
 
@@ -108,7 +108,7 @@ class RemoteCamera(Camera):
 
 class RemoteWrist(Wrist):
     def __init__(self, session: zenoh.Session, keys: wire.DeviceKeys) -> None:
-        self._pose = _Latest(session, keys.wrist_pose, wire.decode_pose)
+        self._pose = Latest(session, keys.wrist_pose, wire.decode_pose)
         self._cmd = session.declare_publisher(keys.wrist_command)
 
     @property

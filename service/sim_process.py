@@ -17,6 +17,7 @@ def spawn_simulator(
     stdout: int | IO[str] | None = subprocess.PIPE,
     stderr: int | IO[str] | None = subprocess.PIPE,
     env: dict[str, str] | None = None,
+    extra_args: Sequence[str] = (),
 ) -> subprocess.Popen[str]:
     args = [
         sys.executable,
@@ -31,6 +32,7 @@ def spawn_simulator(
     ]
     for obj in objects:
         args += ["--object", obj]
+    args += list(extra_args)
     return subprocess.Popen(args, stdout=stdout, stderr=stderr, text=True, env=env)
 
 

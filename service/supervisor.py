@@ -2,22 +2,34 @@
 
 Modes: idle, perceiving, planning, approaching, closing, holding, releasing, fault. Inputs are
 validated commands (`service.api.Command`), scene models from perception, plan results, the
-control loop's events and the grip controller's outputs; each returns the `Action`s for the
-daemon to carry out (plan, follow waypoints, grip, hold, open, preshape) and the events to
-publish. Nothing here touches a device, a process or the clock (times come in).
+control loop's events, the wrist's progress, the grip controller's outputs and the devices'
+comings and goings; each returns the `Action`s for the daemon to carry out (plan, follow
+waypoints, move the wrist, grip, tighten, hold, open, preshape) and the events to publish.
+Nothing here touches a device, a process or the clock (times come in).
+
+A grasp: the latest scene (fresh enough, perceived with the requested seed pixel) is planned;
+the fingers go to the plan's pre-shape with contact guarded (a touch on the way means the
+object is not where the plan thinks); a planned wrist then moves along its path; then grip
+control closes each finger until it feels the object and holds it with the chosen force.
 
 Rules a person relies on:
-- Only `release` opens the hand. A fault, a failed plan, `stop` or a refused command hold it.
+- Only `release` opens the hand. A fault, a failed plan, `stop`, a dead worker or device and
+  a refused command hold it.
 - `grasp` is taken when idle; holding, it is refused ("release first"): re-grasping would open
   the hand around what it holds. It uses the latest scene model if fresher than
-  `scene_fresh_ms`, else waits for the next one.
-- Watchdog replanning: a failed plan (timeout, no feasible grasp, no object), a plan later than
-  `plan_late_ms`, the object moving more than `moved_bound_m` while the hand approaches, or the
-  control loop halting on its tracking bound: plan again on the latest scene, with relaxation
-  1 then 2 (the shape-based fallback first), at most `max_replans` times; then give up, idle,
-  holding. Out of reach is not retried: the person must move, and the event says how far.
-- A hand fault or a lost hand state (stale) is a fault: the loop holds, the supervisor waits for
-  `stop` (acknowledge, stay where it is) or `release`.
+  `scene_fresh_ms` (by the camera frame's stamp), else waits for the next one.
+- Watchdog replanning: a failed plan (timeout, no feasible grasp, no object, a crashed
+  planner), a plan later than `plan_late_ms`, the object moving more than `moved_bound_m`
+  while the hand approaches, or the control loop halting the motion (tracking bound,
+  unexpected contact): plan again on the latest scene (waiting for a newer one when the latest
+  was already tried), with relaxation 1 then 2 (the shape-based fallback first), at most
+  `max_replans` times; then give up, idle, holding. Out of reach is not retried: the person
+  must move, and the event says how far.
+- Holding, the object perceived more than `slip_bound_m` from where it was first seen gripped
+  (in the hand frame), `slip_frames` frames running, is slip: the grip tightens (within its
+  limits) and the event says so.
+- A hand fault, a lost hand state or a lost device is a fault: the loop holds, the supervisor
+  waits for `stop` (acknowledge, stay where it is) or `release`.
 """
 
 from __future__ import annotations
@@ -31,7 +43,7 @@ import numpy as np
 from config.schema import SupervisorSettings
 from service.api import ApiError, Command
 from service.control.grip import GripOutput
-from service.control.loop import ControlEvent, EventKind
+from service.control.loop import EXECUTION_HALTS, ControlEvent, EventKind
 
 
 class Mode(StrEnum):
@@ -46,18 +58,42 @@ class Mode(StrEnum):
 
 
 MOVING = frozenset({Mode.PERCEIVING, Mode.PLANNING, Mode.APPROACHING, Mode.CLOSING})
+# The grip controller is in charge of the fingers in these modes (in a fault it only keeps
+# the force limits: the control loop refuses new targets until the fault is acknowledged).
+GRIPPING = frozenset({Mode.CLOSING, Mode.HOLDING})
 
 
 @dataclass(frozen=True)
 class Action:
-    """What the daemon must do: kind "plan" (data: scene, wrist, relaxation, attempt),
-    "follow" (waypoints (k, 7); the control loop's faults are acknowledged first: the
-    supervisor has decided to go on), "wrist" (poses (k, 4, 4)), "grip" (q_grasp, fingers,
-    force_n), "hold", "open", "preshape" (`service.api.PreshapeArgs`), "event" (a dict to
-    publish)."""
+    """What the daemon must do: kind
+    - "plan" (data: scene, wrist, seed_pixel, relaxation, attempt),
+    - "follow" (data: waypoints (k, 7), tag, guard_contact; the control loop's faults are
+      acknowledged first: the supervisor has decided to go on),
+    - "wrist" (poses (k, 4, 4) in the hand frame at plan time, from identity),
+    - "grip" (q_grasp, fingers, force_n), "tighten" (a finger or None for all),
+    - "hold", "open", "preshape" (`service.api.PreshapeArgs`), "acknowledge" (the faults),
+    - "seed" (the seed pixel perception must use, or None),
+    - "event" (a dict to publish)."""
 
     kind: str
     data: Any = None
+
+
+@dataclass(frozen=True)
+class PlannerLost:
+    """The result standing in for a plan whose planner died or hung."""
+
+    reason: str
+    ok: bool = False
+    code: str = "planner_lost"
+
+
+def _centre(scene: Any, frame: str) -> np.ndarray | None:
+    target = getattr(scene, "target", None)
+    if target is None:
+        return None
+    value = getattr(target, f"centre_{frame}", None)
+    return None if value is None else np.asarray(value, dtype=float)
 
 
 @dataclass
@@ -70,11 +106,16 @@ class Supervisor:
     _request: dict[str, Any] = field(default_factory=dict)
     _scene: Any = None
     _scene_ns: int = -(10**18)
+    _planned_stamp: int | None = None  # the stamp of the scene the last attempt planned on
     _attempt: int = 0
     _replans: int = 0
     _plan_ns: int = 0
     _plan: Any = None
-    _planned_centre: np.ndarray | None = None
+    _planned_scene: Any = None
+    _wrist_pending: bool = False
+    _grip_centre: np.ndarray | None = None  # holding: where the object was in the hand
+    _slipping: int = 0  # frames in a row with the object away from _grip_centre
+    _fault_from: Mode = Mode.IDLE  # the mode a fault interrupted
 
     # --- commands ----------------------------------------------------------------------------
 
@@ -86,14 +127,24 @@ class Supervisor:
         if cmd.verb == "grasp":
             return self._grasp(cmd, now_ns)
         if cmd.verb == "release":
+            was, interrupted = self.mode, self._interrupted(cmd.id, "release")
             self._reset(Mode.RELEASING)
-            return {"mode": self.mode.value}, [Action("open", self.open_q), self._event("release")]
+            self.command_id = cmd.id
+            acts = [Action("acknowledge"), Action("open", self.open_q), Action("seed", None)]
+            release = self._event("release", was=was.value)
+            return {"mode": self.mode.value}, [*acts, *interrupted, release]
         if cmd.verb == "stop":
             # Halt, hold where it is. Holding stays holding; a fault is acknowledged.
+            was, grasp_id = self.mode, self.command_id
             self.mode = Mode.HOLDING if self.mode == Mode.HOLDING else Mode.IDLE
             self.fault = ""
-            self.command_id = None
-            return {"mode": self.mode.value}, [Action("hold"), self._event("stopped")]
+            self._plan = None
+            self._wrist_pending = False
+            if self.mode != Mode.HOLDING:
+                self.command_id = None
+            acts = [Action("acknowledge"), Action("hold"), Action("seed", None)]
+            event = self._event("stopped", cid=grasp_id or cmd.id, was=was.value, by=cmd.id)
+            return {"mode": self.mode.value}, [*acts, event]
         if cmd.verb == "preshape":
             if self.mode != Mode.IDLE:
                 raise ApiError("wrong_state", f"preshape only when idle; the hand is {self.mode}")
@@ -111,11 +162,29 @@ class Supervisor:
         self.command_id = cmd.id
         self._request = {"wrist": args.wrist, "force_n": args.force_n, "seed": args.seed_pixel}
         self._replans = 0
-        fresh = now_ns - self._scene_ns <= self.settings.scene_fresh_ms * 1e6
-        if fresh and self._scene is not None:
-            return {"mode": Mode.PLANNING.value}, self._start_plan(now_ns, "grasp")
+        self._planned_stamp = None
+        seed = [Action("seed", args.seed_pixel)]
+        if self._usable(self._scene, now_ns):
+            return {"mode": Mode.PLANNING.value}, [*seed, *self._start_plan(now_ns, "grasp")]
         self.mode = Mode.PERCEIVING
-        return {"mode": self.mode.value}, [self._event("waiting for a fresh scene")]
+        return {"mode": self.mode.value}, [*seed, self._event("waiting for a fresh scene")]
+
+    def _interrupted(self, by: str, verb: str) -> list[Action]:
+        """A "stopped" event for the grasp a command cuts short (its waiter must hear)."""
+        if self.command_id is None or self.mode not in MOVING:
+            return []
+        return [self._event("stopped", was=self.mode.value, by=by, reason=verb)]
+
+    def _usable(self, scene: Any, now_ns: int) -> bool:
+        """Fresh enough, perceived with the requested seed, and not planned on already."""
+        if scene is None:
+            return False
+        stamp = int(getattr(scene, "stamp_ns", self._scene_ns))
+        if now_ns - stamp > self.settings.scene_fresh_ms * 1e6:
+            return False
+        if getattr(scene, "seed_pixel", None) != self._request.get("seed"):
+            return False
+        return stamp != self._planned_stamp
 
     def status(self) -> dict[str, Any]:
         return {
@@ -128,30 +197,46 @@ class Supervisor:
     # --- inputs ------------------------------------------------------------------------------
 
     def on_scene(self, scene: Any, now_ns: int) -> list[Action]:
-        """A new scene model (`perception.types.SceneModel`)."""
+        """A new scene model: `perception.types.SceneModel` or anything with `stamp_ns`,
+        `target.centre_hand` (and optionally `target.centre_world`, `seed_pixel`)."""
         self._scene, self._scene_ns = scene, now_ns
-        if self.mode == Mode.PERCEIVING:
+        if self.mode == Mode.PERCEIVING and self._usable(scene, now_ns):
             return self._start_plan(now_ns, "scene")
         if self.mode == Mode.APPROACHING and self._moved(scene):
             return [Action("hold"), *self._replan(now_ns, "the object moved")]
+        if self.mode == Mode.HOLDING:
+            return self._check_slip(scene)
         return []
 
     def on_plan(self, attempt: int, result: Any, now_ns: int) -> list[Action]:
-        """A planner's answer (`GraspPlan` or `PlanFailure`) to plan attempt `attempt`."""
+        """A planner's answer (`GraspPlan`, `PlanFailure` or `PlannerLost`) to `attempt`."""
         if self.mode != Mode.PLANNING or attempt != self._attempt:
             return []  # a late answer to an attempt the watchdog already replaced
         if result.ok:
             self._plan = result
             self.mode = Mode.APPROACHING
-            acts = [self._event("plan", plan_mode=result.mode, timings_ms=dict(result.timings_ms))]
-            if result.wrist == "planned":
-                acts.append(Action("wrist", np.asarray(result.wrist_path)))
-            waypoints = [*np.asarray(result.thumb_path)[1:], np.asarray(result.q_grasp)]
-            return [*acts, Action("follow", np.array(waypoints))]
+            self._wrist_pending = result.wrist == "planned"
+            summary = self._event(
+                "plan",
+                plan_mode=result.mode,
+                wrist=result.wrist,
+                timings_ms={k: round(float(v), 2) for k, v in result.timings_ms.items()},
+                fingers=[f for f, fp in result.fingers.items() if fp.touching],
+            )
+            path = np.asarray(result.thumb_path)
+            waypoints = list(path[1:])
+            preshape = np.asarray(getattr(result, "q_preshape", path[-1]))
+            if not waypoints or not np.allclose(waypoints[-1], preshape):
+                waypoints.append(preshape)
+            follow = {"waypoints": np.array(waypoints), "tag": self.command_id, "guard": True}
+            return [summary, Action("follow", follow)]
         if result.code == "out_of_reach":
+            cid = self.command_id
             self._reset(Mode.IDLE)
+            offset = [round(float(v), 4) for v in result.offset_m]
             return [
-                self._event("out_of_reach", offset_m=list(result.offset_m), reason=result.reason)
+                self._event("out_of_reach", cid=cid, offset_m=offset, reason=result.reason),
+                Action("seed", None),
             ]
         return self._replan(now_ns, f"{result.code}: {result.reason}")
 
@@ -159,43 +244,118 @@ class Supervisor:
         """An event of the control loop."""
         if event.kind == EventKind.TARGET_REACHED:
             if self.mode == Mode.APPROACHING and self._plan is not None:
-                self.mode = Mode.CLOSING
-                fingers = tuple(f for f, fp in self._plan.fingers.items() if fp.touching)
-                grip = (np.asarray(self._plan.q_grasp), fingers, self._request["force_n"])
-                return [Action("grip", grip), self._event("closing")]
+                if self._wrist_pending:
+                    return [
+                        Action("wrist", np.asarray(self._plan.wrist_path)),
+                        self._event("moving the wrist"),
+                    ]
+                return self._close()
             if self.mode == Mode.RELEASING:
+                cid = self.command_id
                 self._reset(Mode.IDLE)
-                return [self._event("released")]
+                return [self._event("released", cid=cid)]
             return []
-        if event.kind == EventKind.TRACKING_ERROR and self.mode in (Mode.APPROACHING, Mode.CLOSING):
-            return self._replan(now_ns, f"execution halted: {event.detail}")
-        if event.is_fault:
-            self.mode, self.fault = Mode.FAULT, f"{event.kind}: {event.detail}"
-            return [Action("hold"), self._event("fault", detail=self.fault)]
+        if event.kind == EventKind.STATE_BACK:
+            return self._state_back(event, now_ns)
+        if event.kind in EXECUTION_HALTS and self.mode in (Mode.APPROACHING, Mode.CLOSING):
+            return self._replan(now_ns, f"execution halted: {event.kind}: {event.detail}")
+        if event.is_fault and self.mode != Mode.FAULT:
+            return self._to_fault(f"{event.kind}: {event.detail}")
         return []
+
+    def on_wrist(self, reached: bool, detail: str, now_ns: int) -> list[Action]:
+        """The wrist finished its path (reached) or could not (refused, lost, off its path)."""
+        if self.mode != Mode.APPROACHING or not self._wrist_pending:
+            return []
+        self._wrist_pending = False
+        if reached:
+            return self._close()
+        return [Action("hold"), *self._replan(now_ns, f"the wrist stopped: {detail}")]
 
     def on_grip(self, out: GripOutput, now_ns: int) -> list[Action]:
         del now_ns
         acts = [self._event("grip", detail=e) for e in out.events]
         if self.mode == Mode.CLOSING and out.holding:
             self.mode = Mode.HOLDING
+            # The reference is the first scene seen with the hand closed: the fingers hide
+            # part of the object, which moves its perceived centre.
+            self._grip_centre, self._slipping = None, 0
             acts.append(self._event("holding"))
         return acts
 
-    def on_tick(self, now_ns: int) -> list[Action]:
-        """The watchdog: a plan later than plan_late_ms is replaced."""
-        if self.mode == Mode.PLANNING and now_ns - self._plan_ns > self.settings.plan_late_ms * 1e6:
+    def on_resume(self, fingers: tuple[str, ...]) -> list[Action]:
+        """At start the hand was found gripping (contact on `fingers`): hold it."""
+        self.mode = Mode.HOLDING
+        self._grip_centre = None
+        return [self._event("holding", resumed=True, fingers=list(fingers))]
+
+    def on_device(self, device: str, up: bool, detail: str, now_ns: int) -> list[Action]:
+        """A device (the hand's link, the simulator) was lost or came back."""
+        del now_ns
+        if not up:
+            return self._to_fault(f"{device} lost: {detail}")
+        return [self._event("device_back", device=device, detail=detail)]
+
+    def on_tick(self, now_ns: int, planner_up: bool = True) -> list[Action]:
+        """The watchdog: a plan later than plan_late_ms is replaced. The plan's clock runs
+        only while a planner has it (`planner_up`): a restarting planner is not late."""
+        if self.mode != Mode.PLANNING:
+            return []
+        if not planner_up:
+            self._plan_ns = now_ns
+            return []
+        if now_ns - self._plan_ns > self.settings.plan_late_ms * 1e6:
             return self._replan(now_ns, "the plan is late")
         return []
 
+    @property
+    def attempt(self) -> int:
+        """The plan attempt being waited for (0: none yet)."""
+        return self._attempt if self.mode == Mode.PLANNING else 0
+
     # --- internals ---------------------------------------------------------------------------
+
+    def _close(self) -> list[Action]:
+        self.mode = Mode.CLOSING
+        fingers = tuple(f for f, fp in self._plan.fingers.items() if fp.touching)
+        grip = (np.asarray(self._plan.q_grasp), fingers, self._request["force_n"])
+        return [Action("grip", grip), self._event("closing", fingers=list(fingers))]
+
+    def _state_back(self, event: ControlEvent, now_ns: int) -> list[Action]:
+        """The hand's state flows again after a stale spell. Back in place (a stall of the
+        link or the machine), the interrupted mode resumes: idle and holding stay so, a motion
+        is planned again, a release goes on. Back elsewhere (a new device), the fault stays
+        for the person to acknowledge."""
+        if self.mode != Mode.FAULT or not self.fault.startswith(str(EventKind.STALE_STATE)):
+            return []
+        if not event.detail.startswith("in place"):
+            self.fault = f"{self.fault}; {event.detail}"
+            return [self._event("device_back", detail=event.detail)]
+        was, self.fault = self._fault_from, ""
+        back = self._event("recovered", detail="the hand's state is back in place", was=was.value)
+        if was in (Mode.IDLE, Mode.HOLDING):
+            self.mode = was
+            return [Action("acknowledge"), back]
+        if was == Mode.RELEASING:
+            self.mode = was
+            return [Action("acknowledge"), Action("open", self.open_q), back]
+        return [Action("acknowledge"), back, *self._replan(now_ns, "the hand's state stalled")]
+
+    def _to_fault(self, why: str) -> list[Action]:
+        was = self.mode
+        if was != Mode.FAULT:
+            self._fault_from = was
+        self.mode, self.fault = Mode.FAULT, why
+        self._wrist_pending = False
+        return [Action("hold"), self._event("fault", detail=why, was=was.value)]
 
     def _start_plan(self, now_ns: int, why: str) -> list[Action]:
         self._attempt += 1
         self._plan_ns = now_ns
-        target = getattr(self._scene, "target", None)
-        self._planned_centre = None if target is None else np.asarray(target.centre_hand)
+        self._planned_scene = self._scene
+        self._planned_stamp = int(getattr(self._scene, "stamp_ns", self._scene_ns))
         self.mode = Mode.PLANNING
+        self._plan = None
         relaxation = min(self._replans, 2)
         data = {
             "scene": self._scene,
@@ -208,25 +368,59 @@ class Supervisor:
 
     def _replan(self, now_ns: int, why: str) -> list[Action]:
         self._replans += 1
+        self._wrist_pending = False
         if self._replans > self.settings.max_replans:
+            cid = self.command_id
             self._reset(Mode.IDLE)
-            return [Action("hold"), self._event("gave_up", reason=why)]
-        return self._start_plan(now_ns, why)
+            gave_up = self._event("gave_up", cid=cid, reason=why)
+            return [Action("hold"), gave_up, Action("seed", None)]
+        if self._usable(self._scene, now_ns):
+            return self._start_plan(now_ns, why)
+        # The latest scene was planned on already (or is stale): the next one decides.
+        self.mode = Mode.PERCEIVING
+        self._plan = None
+        return [self._event("replanning on the next scene", why=why)]
 
     def _moved(self, scene: Any) -> bool:
-        """The object's centre now against where it was in the scene the plan was made on."""
-        if scene is None or scene.target is None or self._planned_centre is None:
-            return False
-        shift = np.asarray(scene.target.centre_hand) - self._planned_centre
-        return float(np.linalg.norm(shift)) > self.settings.moved_bound_m
+        """The object's centre now against where it was in the scene the plan was made on:
+        in the world frame when both scenes have it (the wrist may be moving), else in the
+        hand frame."""
+        for frame in ("world", "hand"):
+            now, then = _centre(scene, frame), _centre(self._planned_scene, frame)
+            if now is not None and then is not None:
+                return float(np.linalg.norm(now - then)) > self.settings.moved_bound_m
+        return False
+
+    def _check_slip(self, scene: Any) -> list[Action]:
+        centre = _centre(scene, "hand")
+        if centre is None:
+            return []  # the hand hides the object, or perception failed: no evidence
+        if self._grip_centre is None:
+            self._grip_centre = centre
+            return []
+        shift = float(np.linalg.norm(centre - self._grip_centre))
+        if shift <= self.settings.slip_bound_m:
+            self._slipping = 0
+            return []
+        self._slipping += 1
+        if self._slipping < self.settings.slip_frames:
+            return []
+        self._grip_centre, self._slipping = centre, 0  # tighten once per step of slip
+        return [
+            Action("tighten", None),
+            self._event("slip", detail=f"the object moved {shift * 1e3:.0f} mm in the hand"),
+        ]
 
     def _reset(self, mode: Mode) -> None:
         self.mode = mode
-        self.command_id = None if mode in (Mode.IDLE, Mode.RELEASING) else self.command_id
+        self.command_id = None if mode == Mode.IDLE else self.command_id
         self._plan = None
+        self._wrist_pending = False
+        self._grip_centre = None
         self.fault = ""
 
-    def _event(self, kind: str, **fields: Any) -> Action:
+    def _event(self, kind: str, cid: str | None = None, **fields: Any) -> Action:
         return Action(
-            "event", {"event": kind, "mode": self.mode.value, "id": self.command_id, **fields}
+            "event",
+            {"event": kind, "mode": self.mode.value, "id": cid or self.command_id, **fields},
         )

@@ -100,6 +100,48 @@ class GripController:
                     self._targets[j] + self.settings.press_rad, self.joint_upper[j]
                 )
 
+    def resume(self, state: HandState, force_n: float) -> tuple[str, ...]:
+        """Take over a grip found in place (the daemon restarted while the hand held
+        something): each finger whose contact signal passes the threshold holds, pressing
+        `press_rad` past where it is measured; the others stay where they are. Nothing opens.
+        The fingers now holding."""
+        if not np.isfinite(force_n) or force_n <= 0.0:
+            raise ValueError(f"force_n must be finite and > 0, got {force_n}")
+        self._max_force = max(max(self.settings.levels_n.values()), force_n)
+        self._targets = np.clip(
+            np.array(state.positions_rad, dtype=np.float64), self.joint_lower, self.joint_upper
+        )
+        held = []
+        for i, f in enumerate(FINGERS):
+            g = self._fingers[f] = _Finger()
+            if float(state.contact_n[i]) >= self.settings.contact_threshold_n:
+                g.phase, g.force_n = Phase.HOLDING, float(force_n)
+                j = CLOSING_JOINT[f]
+                self._targets[j] = min(
+                    self._targets[j] + self.settings.press_rad, self.joint_upper[j]
+                )
+                held.append(f)
+        return tuple(held)
+
+    def tighten(self) -> list[str]:
+        """Slip seen from outside (perception): every holding finger presses `slip_step_n`
+        harder, within the strongest level, and half a `press_rad` further. What changed."""
+        changed = []
+        if self._targets is None:
+            return changed
+        for f in FINGERS:
+            g = self._fingers[f]
+            if g.phase != Phase.HOLDING:
+                continue
+            before = g.force_n
+            g.force_n = min(g.force_n + self.settings.slip_step_n, self._max_force)
+            j = CLOSING_JOINT[f]
+            self._targets[j] = min(
+                self._targets[j] + 0.5 * self.settings.press_rad, self.joint_upper[j]
+            )
+            changed.append(f"{f}: force {before:.1f} -> {g.force_n:.1f} N")
+        return changed
+
     def phase(self, finger: str) -> Phase:
         return self._fingers[finger].phase
 

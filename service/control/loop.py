@@ -5,12 +5,16 @@ joint targets to the hand.
 
 Safety, per tick (each a `ControlEvent` for the supervisor, once per onset):
 - no new hand state for `stale_state_ms` (the hand or its link is gone; judged on the loop's
-  clock, as the hand stamps its states on its own): hold;
+  clock, as the hand stamps its states on its own): hold; when states come again from a hand
+  that is not where it was commanded (a new device), hold it where it is measured;
 - a joint fault reported by the hand: hold;
 - tracking error: a joint whose finger has no contact (`grip.contact_threshold_n`) more than
   `tracking_error_max_rad` (plus its commanded speed times `tracking_lag_s`, the lag of a servo
   following a moving command) from its command: something the plan did not expect is in the
   way: hold, and the supervisor replans;
+- contact on a finger while a motion is contact-guarded (the approach to the pre-shape, which
+  the plan keeps clear of the object): the object is not where the plan thought: hold, and the
+  supervisor replans;
 - an exception inside a tick: hold (the loop never dies on one).
 "Hold" stops every joint where it is commanded now, within the actuator limits: a fault never
 opens the hand. At start the loop reads the hand's actual state and holds it: it never
@@ -18,8 +22,11 @@ commands the hand anywhere it is not.
 
 Commands come from other threads (the supervisor's asyncio loop) through a small locked inbox,
 applied at the start of the next tick: `set_target`, `follow` (waypoints, each reached at rest
-before the next: a plan's trajectory), `hold`. Events go out through `on_event`, called on the
-loop's thread (hand them to asyncio with `call_soon_threadsafe`).
+before the next: a plan's trajectory), `hold`, `rebase` (a new device: hold where it is
+measured). A motion may carry a `tag`: the first command sent to the hand after the motion was
+taken up is reported (`MOTION_STARTED`, detail = the tag), which is how the daemon measures a
+request's latency to the hand. Events go out through `on_event`, called on the loop's thread
+(hand them to asyncio with `call_soon_threadsafe`).
 
 The loop runs on its own thread (`start` / `stop`), timed by `service.control.timing`;
 `tick()` is public so tests can drive it with an injected clock and no thread.
@@ -58,13 +65,25 @@ class EventKind(StrEnum):
     HAND_FAULT = "hand_fault"
     TRACKING_ERROR = "tracking_error"
     TICK_ERROR = "tick_error"
+    UNEXPECTED_CONTACT = "unexpected_contact"
+    MOTION_STARTED = "motion_started"
+    STATE_BACK = "state_back"  # states come again after a stale spell ("in place" / "rebased")
     COMMAND_REFUSED = "command_refused"
     REALTIME = "realtime"  # SCHED_FIFO granted or refused
 
 
 FAULTS = frozenset(
-    {EventKind.STALE_STATE, EventKind.HAND_FAULT, EventKind.TRACKING_ERROR, EventKind.TICK_ERROR}
+    {
+        EventKind.STALE_STATE,
+        EventKind.HAND_FAULT,
+        EventKind.TRACKING_ERROR,
+        EventKind.TICK_ERROR,
+        EventKind.UNEXPECTED_CONTACT,
+    }
 )
+# Faults that say "the world is not as planned" (the supervisor replans) rather than "the
+# hardware is in trouble" (the supervisor holds in its fault state).
+EXECUTION_HALTS = frozenset({EventKind.TRACKING_ERROR, EventKind.UNEXPECTED_CONTACT})
 
 
 @dataclass(frozen=True)
@@ -119,10 +138,12 @@ class ControlLoop:
         self._on_event = on_event or (lambda e: None)
         self._clock_ns = clock_ns
         self._lock = threading.Lock()
-        self._inbox: deque[tuple[str, object]] = deque()
+        self._inbox: deque[tuple[str, object, str | None, bool]] = deque()
         self._waypoints: deque[np.ndarray] = deque()
         self._active: set[EventKind] = set()  # faults currently on (reported once per onset)
         self._moving = False
+        self._guard = False  # contact on any finger halts the current motion
+        self._tag: str | None = None  # reported with the first command of the motion
         self._ticks = 0
         self._last_stamp: int | None = None
         self._last_change_ns = 0
@@ -133,19 +154,31 @@ class ControlLoop:
 
     # --- commands (any thread) ---------------------------------------------------------------
 
-    def set_target(self, q: Sequence[float]) -> None:
-        self._post("target", np.array(q, dtype=np.float64))
+    def set_target(self, q: Sequence[float], *, tag: str | None = None) -> None:
+        self._post("target", np.array(q, dtype=np.float64), tag)
 
-    def follow(self, waypoints: Sequence[Sequence[float]]) -> None:
-        """Go through the waypoints in order, each reached at rest before the next."""
-        self._post("follow", [np.array(w, dtype=np.float64) for w in waypoints])
+    def follow(
+        self,
+        waypoints: Sequence[Sequence[float]],
+        *,
+        tag: str | None = None,
+        guard_contact: bool = False,
+    ) -> None:
+        """Go through the waypoints in order, each reached at rest before the next. With
+        `guard_contact`, any finger's contact on the way halts the motion (a fault)."""
+        self._post("follow", [np.array(w, dtype=np.float64) for w in waypoints], tag, guard_contact)
 
     def hold(self) -> None:
         self._post("hold", None)
 
-    def _post(self, kind: str, value: object) -> None:
+    def rebase(self) -> None:
+        """Hold where the hand is measured now and clear the faults: for a device that came
+        back new (a restarted simulator, a re-initialised hand), whose old targets mean nothing."""
+        self._post("rebase", None)
+
+    def _post(self, kind: str, value: object, tag: str | None = None, guard: bool = False) -> None:
         with self._lock:
-            self._inbox.append((kind, value))
+            self._inbox.append((kind, value, tag, guard))
 
     @property
     def commanded(self) -> np.ndarray:
@@ -186,7 +219,17 @@ class ControlLoop:
         # Staleness is judged on this loop's clock by when the state last changed: the hand's
         # stamp is on its own clock (the simulator's, a driver's), only compared with itself.
         if state.stamp_ns != self._last_stamp:
+            came_back = EventKind.STALE_STATE in self._active
             self._last_stamp, self._last_change_ns = state.stamp_ns, now
+            away = np.abs(state.positions_rad - self._tracker.q) > self._track_max
+            if came_back and np.any(away):
+                # The hand is back but not where it was commanded: a new device (a restarted
+                # simulator, a re-initialised hand). Its old targets mean nothing now; hold it
+                # where it is rather than drive it there.
+                self.begin(state)
+                self._emit(EventKind.STATE_BACK, "rebased: the hand came back elsewhere")
+            elif came_back:
+                self._emit(EventKind.STATE_BACK, "in place")
         if now - self._last_change_ns > self._stale_ns:
             age_ms = (now - self._last_change_ns) / 1e6
             self._fault(EventKind.STALE_STATE, f"no new hand state for {age_ms:.0f} ms")
@@ -199,6 +242,11 @@ class ControlLoop:
             self._clear(EventKind.HAND_FAULT)
         status = self._tracker.step()
         self._check_tracking(state)
+        if self._guard and self._moving:
+            touching = np.flatnonzero(state.contact_n >= self._contact_n)
+            if len(touching):
+                names = ", ".join(FINGERS[i] for i in touching)
+                self._fault(EventKind.UNEXPECTED_CONTACT, f"contact on {names} before the grasp")
         if status == TrackerStatus.FINISHED and self._moving:
             if self._waypoints and not self._active:
                 self._accept(self._waypoints.popleft())
@@ -207,6 +255,9 @@ class ControlLoop:
                 self._emit(EventKind.TARGET_REACHED, "")
         if self._ticks % self._decimation == 0:
             self._hand.command(np.array(self._tracker.q))
+            if self._tag is not None:
+                tag, self._tag = self._tag, None
+                self._emit(EventKind.MOTION_STARTED, tag)
         self._ticks += 1
         return status
 
@@ -214,20 +265,28 @@ class ControlLoop:
         with self._lock:
             items = list(self._inbox)
             self._inbox.clear()
-        for kind, value in items:
+        for kind, value, tag, guard in items:
             if kind == "hold":
                 self._waypoints.clear()
                 self._tracker.hold()
+                self._moving = self._guard = False
+                self._tag = None
+            elif kind == "rebase":
+                self._waypoints.clear()
                 self._moving = False
+                self._active.clear()
+                self.begin(self.last_state)  # type: ignore[arg-type]
             elif self._active:
                 self._emit(
                     EventKind.COMMAND_REFUSED, f"{kind} refused during {sorted(self._active)}"
                 )
             elif kind == "target":
                 self._waypoints.clear()
+                self._guard, self._tag = guard, tag
                 self._accept(value)  # type: ignore[arg-type]
             elif kind == "follow":
                 self._waypoints = deque(value)  # type: ignore[arg-type]
+                self._guard, self._tag = guard, tag
                 if self._waypoints:
                     self._accept(self._waypoints.popleft())
 
@@ -235,6 +294,7 @@ class ControlLoop:
         status = self._tracker.set_target(q)
         if status.is_error:
             self._waypoints.clear()
+            self._tag = None
             self._emit(EventKind.COMMAND_REFUSED, f"target refused by the tracker: {status.name}")
             return
         self._moving = True
@@ -258,7 +318,8 @@ class ControlLoop:
             self._active.add(kind)
             self._waypoints.clear()
             self._tracker.hold()
-            self._moving = False
+            self._moving = self._guard = False
+            self._tag = None
             self._emit(kind, detail)
 
     def _clear(self, kind: EventKind) -> None:

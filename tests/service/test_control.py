@@ -257,3 +257,91 @@ def test_the_thread_runs_and_stops_holding() -> None:
         loop.stop()
     assert not loop.running
     assert all(np.allclose(c, LO + 0.3 * (HI - LO)) for c in hand.commands)
+
+
+def test_a_tagged_motion_reports_its_first_command_to_the_hand() -> None:
+    loop, hand, clock, events = make()
+    run(loop, clock, 3)  # off the hand's 100 Hz phase
+    target = LO + 0.6 * (HI - LO)
+    asked = clock()
+    loop.follow([target], tag="g7")
+    sent_at = None
+    for _ in range(30):
+        n = len(hand.commands)
+        loop.tick()
+        if sent_at is None and len(hand.commands) > n:
+            sent_at = clock()
+        clock.advance()
+    (started,) = [e for e in events if e.kind == EventKind.MOTION_STARTED]
+    decimation = round(SETTINGS.control.rate_hz / SETTINGS.control.hand_command_rate_hz)
+    # Reported at the first command sent after the motion was taken up: within one hand
+    # period of the request, on the tick that sent it.
+    assert started.detail == "g7" and started.stamp_ns == sent_at
+    assert asked <= started.stamp_ns <= asked + decimation * DT_NS
+
+
+def test_contact_on_a_guarded_approach_halts_it() -> None:
+    loop, hand, clock, events = make()
+    loop.follow([LO + 0.9 * (HI - LO)], guard_contact=True)
+    run(loop, clock, 100)
+    hand.contact[2] = 2 * SETTINGS.grip.contact_threshold_n
+    run(loop, clock, 1)
+    halts = [e for e in events if e.kind == EventKind.UNEXPECTED_CONTACT]
+    assert halts and "middle" in halts[0].detail
+    held = loop.commanded
+    run(loop, clock, 2000)
+    assert np.max(np.abs(loop.commanded - held)) < 0.1  # it brakes, it does not go on
+    assert EventKind.TARGET_REACHED not in [e.kind for e in events]
+
+
+def test_an_unguarded_closing_may_touch() -> None:
+    loop, hand, clock, events = make()
+    hand.contact[:] = 2 * SETTINGS.grip.contact_threshold_n
+    loop.set_target(LO + 0.5 * (HI - LO))
+    run(loop, clock, 3000)
+    assert EventKind.UNEXPECTED_CONTACT not in [e.kind for e in events]
+    assert EventKind.TARGET_REACHED in [e.kind for e in events]
+
+
+def test_a_hand_that_comes_back_elsewhere_is_held_where_it_is() -> None:
+    """A restarted simulator's hand starts somewhere new: its old targets are not driven."""
+    loop, hand, clock, events = make()
+    grip = LO + 0.8 * (HI - LO)
+    loop.set_target(grip)
+    run(loop, clock, 3000)
+    hand.frozen_at = clock()
+    run(loop, clock, int(SETTINGS.control.stale_state_ms) + 20)
+    assert EventKind.STALE_STATE in loop.faults
+    hand.frozen_at = None
+    hand.q = LO.copy()  # the new device: open
+    n = len(hand.commands)
+    run(loop, clock, 200)
+    assert all(np.allclose(c, LO, atol=1e-9) for c in hand.commands[n:])
+    assert EventKind.STALE_STATE not in loop.faults
+    (back,) = [e for e in events if e.kind == EventKind.STATE_BACK]
+    assert back.detail.startswith("rebased")
+
+
+def test_a_link_blip_keeps_the_grip_targets() -> None:
+    loop, hand, clock, events = make()
+    grip = LO + 0.8 * (HI - LO)
+    loop.set_target(grip)
+    run(loop, clock, 3000)
+    hand.frozen_at = clock()
+    run(loop, clock, int(SETTINGS.control.stale_state_ms) + 20)
+    hand.frozen_at = None  # same hand, same place
+    run(loop, clock, 200)
+    assert np.allclose(hand.commands[-1], grip, atol=1e-9)
+    (back,) = [e for e in events if e.kind == EventKind.STATE_BACK]
+    assert back.detail == "in place"
+
+
+def test_rebase_holds_the_measured_state_and_clears_faults() -> None:
+    loop, hand, clock, _events = make()
+    hand.faults = (JointFault.OVER_CURRENT,) + (JointFault.NONE,) * 6
+    run(loop, clock, 5)
+    hand.faults = (JointFault.NONE,) * 7
+    hand.q = LO + 0.1 * (HI - LO)
+    loop.rebase()
+    run(loop, clock, 50)
+    assert not loop.faults and np.allclose(hand.commands[-1], hand.q, atol=1e-12)

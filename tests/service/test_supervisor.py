@@ -28,8 +28,12 @@ def command(verb: str, **body):
     return parse_command(verb, json.dumps({"v": 1, **body}), LIMITS)
 
 
-def scene(centre=(0.05, 0.0, 0.14)):
-    return SimpleNamespace(target=SimpleNamespace(centre_hand=np.array(centre)))
+def scene(centre=(0.05, 0.0, 0.14), stamp_ns=None, seed=None):
+    """A perceived scene as the supervisor sees it; the stamp defaults to its arrival."""
+    out = SimpleNamespace(target=SimpleNamespace(centre_hand=np.array(centre)), seed_pixel=seed)
+    if stamp_ns is not None:
+        out.stamp_ns = stamp_ns
+    return out
 
 
 def plan(wrist="fixed"):
@@ -114,20 +118,24 @@ def test_holding_refuses_grasp_and_preshape_and_only_release_opens() -> None:
     assert s.mode == Mode.IDLE
 
 
-def test_failed_plans_are_retried_with_more_relaxation_then_given_up() -> None:
+def test_failed_plans_are_retried_with_more_relaxation_on_new_scenes_then_given_up() -> None:
     s = sup()
     data = to_planning(s)
     relaxations = [data["relaxation"]]
     failure = NoFeasibleGrasp("nothing fits")
     for k in range(SUP.max_replans):
-        acts = s.on_plan(data["attempt"], failure, (2 + k) * MS)
-        (p,) = [a for a in acts if a.kind == "plan"]
+        t = (2 + 2 * k) * MS
+        acts = s.on_plan(data["attempt"], failure, t)
+        # The scene it failed on is not tried again: the next one is.
+        assert "plan" not in kinds(acts) and s.mode == Mode.PERCEIVING
+        (p,) = [a for a in s.on_scene(scene(), t + MS) if a.kind == "plan"]
         data = p.data
         relaxations.append(data["relaxation"])
     assert relaxations == [0, 1, 2, 2][: SUP.max_replans + 1]
-    acts = s.on_plan(data["attempt"], failure, 10 * MS)
+    acts = s.on_plan(data["attempt"], failure, 20 * MS)
     assert s.mode == Mode.IDLE and "hold" in kinds(acts) and "open" not in kinds(acts)
-    assert any(a.kind == "event" and a.data["event"] == "gave_up" for a in acts)
+    (gave_up,) = [a.data for a in acts if a.kind == "event" and a.data["event"] == "gave_up"]
+    assert gave_up["id"] == "g1"  # a waiting client hears the end of its own grasp
 
 
 def test_out_of_reach_is_reported_with_the_offset_not_retried() -> None:
@@ -143,11 +151,22 @@ def test_a_late_plan_is_replaced_and_its_answer_ignored() -> None:
     s = sup()
     data = to_planning(s)
     late = int(SUP.plan_late_ms * MS) + 2 * MS
+    s.on_scene(scene(), late - MS)  # a newer scene than the one planned on
     acts = s.on_tick(late)
     (p,) = [a for a in acts if a.kind == "plan"]
     assert p.data["attempt"] == data["attempt"] + 1
     assert s.on_plan(data["attempt"], plan(), late + MS) == []  # the old attempt's answer
     assert s.mode == Mode.PLANNING
+
+
+def test_the_plan_clock_stops_while_no_planner_has_it() -> None:
+    s = sup()
+    to_planning(s)
+    late = int(SUP.plan_late_ms * MS) * 5
+    assert s.on_tick(late, planner_up=False) == []  # a restarting planner is not late
+    assert s.on_tick(late + int(SUP.plan_late_ms * MS) // 2) == []
+    s.on_scene(scene(), late + int(SUP.plan_late_ms * MS))  # fresh when the plan is late
+    assert "plan" in kinds(s.on_tick(late + int(SUP.plan_late_ms * MS) + 2 * MS))
 
 
 def test_the_object_moving_during_the_approach_replans() -> None:
@@ -159,25 +178,135 @@ def test_the_object_moving_during_the_approach_replans() -> None:
     assert kinds(acts)[:2] == ["hold", "plan"] and s.mode == Mode.PLANNING
 
 
-def test_a_halt_on_the_tracking_bound_replans_and_a_hand_fault_holds() -> None:
+def test_the_world_frame_decides_when_the_wrist_moves() -> None:
+    """A planned wrist moves the hand: the object shifts in the hand frame, not the world."""
     s = sup()
-    data = to_planning(s)
-    s.on_plan(data["attempt"], plan(), 2 * MS)
-    acts = s.on_control(event(EventKind.TRACKING_ERROR, "joint 3"), 3 * MS)
-    assert "plan" in kinds(acts) and s.mode == Mode.PLANNING
-    acts = s.on_control(event(EventKind.HAND_FAULT, "index: OVER_CURRENT"), 4 * MS)
+    first = scene()
+    first.target.centre_world = np.array([0.14, -0.05, 0.06])
+    s.on_scene(first, 0)
+    _, acts = s.on_command(command("grasp", wrist="planned"), MS)
+    (p,) = [a for a in acts if a.kind == "plan"]
+    s.on_plan(p.data["attempt"], plan("planned"), 2 * MS)
+    moved_hand = scene((0.05, 0.05, 0.14))
+    moved_hand.target.centre_world = np.array([0.142, -0.05, 0.06])
+    assert s.on_scene(moved_hand, 3 * MS) == [] and s.mode == Mode.APPROACHING
+
+
+def test_execution_halts_replan_and_a_hand_fault_holds() -> None:
+    for halt in (EventKind.TRACKING_ERROR, EventKind.UNEXPECTED_CONTACT):
+        s = sup()
+        data = to_planning(s)
+        s.on_plan(data["attempt"], plan(), 2 * MS)
+        acts = s.on_control(event(halt, "joint 3"), 3 * MS)
+        assert s.mode == Mode.PERCEIVING and "open" not in kinds(acts)
+        assert "plan" in kinds(s.on_scene(scene(), 4 * MS)) and s.mode == Mode.PLANNING
+    acts = s.on_control(event(EventKind.HAND_FAULT, "index: OVER_CURRENT"), 5 * MS)
     assert s.mode == Mode.FAULT and "hold" in kinds(acts) and "open" not in kinds(acts)
     with pytest.raises(ApiError):
-        s.on_command(command("grasp"), 5 * MS)
-    s.on_command(command("stop"), 6 * MS)  # acknowledged: idle, still holding where it is
-    assert s.mode == Mode.IDLE and s.status()["fault"] is None
+        s.on_command(command("grasp"), 6 * MS)
+    _, acts = s.on_command(command("stop"), 7 * MS)  # acknowledged: idle, holding where it is
+    assert s.mode == Mode.IDLE and s.status()["fault"] is None and "open" not in kinds(acts)
+    assert "acknowledge" in kinds(acts)
 
 
-def test_status_and_a_planned_wrist() -> None:
+def test_a_planned_wrist_moves_after_the_preshape_then_the_hand_closes() -> None:
     s = sup()
     assert s.on_command(command("status"), 0)[0]["mode"] == "idle"
     s.on_scene(scene(), 0)
     _, acts = s.on_command(command("grasp", wrist="planned"), MS)
     (p,) = [a for a in acts if a.kind == "plan"]
     acts = s.on_plan(p.data["attempt"], plan("planned"), 2 * MS)
-    assert kinds(acts)[-2:] == ["wrist", "follow"]
+    (follow,) = [a.data for a in acts if a.kind == "follow"]
+    assert follow["guard"] and "wrist" not in kinds(acts)
+    acts = s.on_control(event(EventKind.TARGET_REACHED), 3 * MS)
+    assert "wrist" in kinds(acts) and "grip" not in kinds(acts)
+    assert "grip" in kinds(s.on_wrist(True, "", 4 * MS)) and s.mode == Mode.CLOSING
+
+
+def test_a_wrist_that_stops_replans() -> None:
+    s = sup()
+    s.on_scene(scene(), 0)
+    _, acts = s.on_command(command("grasp", wrist="planned"), MS)
+    (p,) = [a for a in acts if a.kind == "plan"]
+    s.on_plan(p.data["attempt"], plan("planned"), 2 * MS)
+    s.on_control(event(EventKind.TARGET_REACHED), 3 * MS)
+    acts = s.on_wrist(False, "waypoint 2 not reached", 4 * MS)
+    assert kinds(acts)[0] == "hold" and s.mode == Mode.PERCEIVING
+
+
+def test_a_seed_pixel_waits_for_a_scene_perceived_with_it() -> None:
+    s = sup()
+    s.on_scene(scene(), 0)  # perceived without a seed
+    _, acts = s.on_command(command("grasp", seed_pixel=[320, 240]), MS)
+    assert s.mode == Mode.PERCEIVING and [a.data for a in acts if a.kind == "seed"] == [(320, 240)]
+    assert s.on_scene(scene(), 2 * MS) == []
+    assert "plan" in kinds(s.on_scene(scene(seed=(320, 240)), 3 * MS))
+
+
+def to_holding(s: Supervisor) -> None:
+    data = to_planning(s)
+    s.on_plan(data["attempt"], plan(), 2 * MS)
+    s.on_control(event(EventKind.TARGET_REACHED), 3 * MS)
+    s.on_grip(GripOutput(np.zeros(7), np.zeros(5), (), True), 4 * MS)
+    assert s.mode == Mode.HOLDING
+
+
+def test_slip_seen_by_perception_tightens_after_several_frames() -> None:
+    s = sup()
+    to_holding(s)
+    t = 5 * MS
+    assert s.on_scene(scene((0.05, 0.0, 0.14)), t) == []  # the reference, hand closed
+    far = (0.05, 0.0, 0.14 - 2 * SUP.slip_bound_m)
+    for k in range(SUP.slip_frames - 1):
+        assert s.on_scene(scene(far), t + (k + 1) * MS) == []  # one frame is no evidence
+    acts = s.on_scene(scene(far), t + SUP.slip_frames * MS)
+    assert kinds(acts)[0] == "tighten" and s.mode == Mode.HOLDING
+    assert s.on_scene(SimpleNamespace(target=None), t + 20 * MS) == []  # hidden: no evidence
+
+
+def test_stop_and_release_events_carry_the_ids_waiters_need() -> None:
+    s = sup()
+    to_planning(s)
+    _, acts = s.on_command(command("stop", id="s1"), 2 * MS)
+    (stopped,) = [a.data for a in acts if a.kind == "event"]
+    assert stopped["event"] == "stopped" and stopped["id"] == "g1" and stopped["by"] == "s1"
+    to_holding(s)
+    _, acts = s.on_command(command("release", id="r1"), 10 * MS)
+    assert s.mode == Mode.RELEASING
+    (released,) = [a.data for a in s.on_control(event(EventKind.TARGET_REACHED), 11 * MS)]
+    assert released["event"] == "released" and released["id"] == "r1" and s.mode == Mode.IDLE
+
+
+def test_resume_and_a_lost_device() -> None:
+    s = sup()
+    acts = s.on_resume(("thumb", "index"))
+    assert s.mode == Mode.HOLDING and acts[0].data["resumed"]
+    acts = s.on_device("simulator", False, "exit code -9", MS)
+    assert s.mode == Mode.FAULT and "hold" in kinds(acts) and "open" not in kinds(acts)
+    assert s.on_device("simulator", True, "restarted", 2 * MS)[0].data["event"] == "device_back"
+    assert s.mode == Mode.FAULT  # the person acknowledges: stop or release
+
+
+def test_a_stall_of_the_hand_state_recovers_in_place_but_a_new_device_waits() -> None:
+    stale = event(EventKind.STALE_STATE, "no new hand state for 201 ms")
+    s = sup()
+    to_holding(s)
+    assert "open" not in kinds(s.on_control(stale, 10 * MS)) and s.mode == Mode.FAULT
+    acts = s.on_control(event(EventKind.STATE_BACK, "in place"), 11 * MS)
+    assert s.mode == Mode.HOLDING and "acknowledge" in kinds(acts) and "open" not in kinds(acts)
+    # Mid-approach, the halted motion is planned again once the state is back.
+    s = sup()
+    data = to_planning(s)
+    s.on_plan(data["attempt"], plan(), 2 * MS)
+    s.on_control(stale, 3 * MS)
+    s.on_control(event(EventKind.STATE_BACK, "in place"), 4 * MS)
+    assert s.mode == Mode.PERCEIVING
+    assert "plan" in kinds(s.on_scene(scene(), 5 * MS))
+    # Back elsewhere (a restarted simulator): the person acknowledges.
+    s = sup()
+    to_holding(s)
+    s.on_control(stale, 10 * MS)
+    acts = s.on_control(event(EventKind.STATE_BACK, "rebased: elsewhere"), 11 * MS)
+    assert s.mode == Mode.FAULT and kinds(acts) == ["event"]
+    s.on_command(command("stop"), 12 * MS)
+    assert s.mode == Mode.IDLE

@@ -1,0 +1,1 @@
+"""The graspd daemon (`graspd run`): the main asyncio process and its worker processes."""

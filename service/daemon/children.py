@@ -1,0 +1,139 @@
+"""Worker processes the daemon owns, each on its own duplex pipe, watched from asyncio.
+
+A `Child` is one spawned process (the `spawn` start method: zenoh and the native libraries
+break under fork) running `target(conn, *args)`. Messages from it arrive on the asyncio loop
+(the pipe's file descriptor is watched with `add_reader`; nothing blocks), each stamping
+`last_heard_ns`, which is how a hung child is told from a busy one. The daemon decides what a
+death or a silence means; this module only starts, stops, kills and reports.
+
+A child that loses its parent (the pipe's far end closes) exits by itself: workers must treat
+EOF on their pipe as "stop".
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import multiprocessing
+import time
+from collections.abc import Callable
+from multiprocessing.connection import Connection
+from multiprocessing.process import BaseProcess
+from typing import Any
+
+_SPAWN = multiprocessing.get_context("spawn")
+
+
+class Child:
+    def __init__(
+        self,
+        name: str,
+        target: Callable[..., None],
+        args: tuple[Any, ...],
+        on_message: Callable[[tuple[Any, ...]], None],
+        on_exit: Callable[[str], None],
+    ) -> None:
+        self.name = name
+        self._target = target
+        self._args = args
+        self._on_message = on_message
+        self._on_exit = on_exit
+        self._proc: BaseProcess | None = None
+        self._conn: Connection | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self.last_heard_ns = 0
+        self.started_ns = 0
+        self.starts = 0
+
+    @property
+    def pid(self) -> int | None:
+        return None if self._proc is None else self._proc.pid
+
+    @property
+    def alive(self) -> bool:
+        return self._proc is not None and self._proc.is_alive()
+
+    def start(self) -> None:
+        """Spawn the process (the old one, if any, must be stopped first)."""
+        self._loop = asyncio.get_running_loop()
+        parent, child = _SPAWN.Pipe(duplex=True)
+        # Not daemonic: the planning process starts its own pool workers.
+        proc = _SPAWN.Process(
+            target=self._target, args=(child, *self._args), name=f"graspd-{self.name}"
+        )
+        proc.start()
+        child.close()
+        self._proc, self._conn = proc, parent
+        self.started_ns = self.last_heard_ns = time.monotonic_ns()
+        self.starts += 1
+        self._loop.add_reader(parent.fileno(), self._readable)
+
+    def send(self, message: tuple[Any, ...]) -> bool:
+        """False when the child cannot be reached (it is dead or stopping)."""
+        if self._conn is None:
+            return False
+        try:
+            self._conn.send(message)
+            return True
+        except (OSError, ValueError):
+            return False
+
+    def _readable(self) -> None:
+        conn = self._conn
+        if conn is None:
+            return
+        try:
+            while conn.poll():
+                message = conn.recv()
+                self.last_heard_ns = time.monotonic_ns()
+                self._on_message(message)
+        except (EOFError, OSError):
+            self._detach()
+            self._on_exit(self._exit_text())
+
+    def _detach(self) -> None:
+        if self._conn is not None:
+            if self._loop is not None:
+                with contextlib.suppress(Exception):
+                    self._loop.remove_reader(self._conn.fileno())
+            with contextlib.suppress(OSError):
+                self._conn.close()
+            self._conn = None
+
+    def _exit_text(self) -> str:
+        proc = self._proc
+        if proc is None:
+            return "not started"
+        proc.join(0.2)
+        code = proc.exitcode
+        if code is None:
+            return "its pipe closed, the process still runs"
+        return f"exit code {code}" if code >= 0 else f"killed by signal {-code}"
+
+    def kill(self, timeout_s: float = 2.0) -> str:
+        """Terminate (SIGTERM), then SIGKILL if it does not go; how it ended."""
+        self._detach()
+        proc = self._proc
+        if proc is None:
+            return "not started"
+        if proc.is_alive():
+            proc.terminate()
+            proc.join(timeout_s)
+            if proc.is_alive():
+                proc.kill()
+                proc.join(timeout_s)
+        text = self._exit_text()
+        with contextlib.suppress(ValueError):
+            proc.close()
+        self._proc = None
+        return text
+
+    def stop(self, timeout_s: float) -> str:
+        """Ask it to stop ("stop" message), wait, then kill it if it has not."""
+        proc = self._proc
+        if proc is not None and proc.is_alive() and self.send(("stop",)):
+            proc.join(timeout_s)
+        return self.kill(timeout_s)
+
+    def silent_s(self, now_ns: int | None = None) -> float:
+        return ((now_ns or time.monotonic_ns()) - self.last_heard_ns) / 1e9

@@ -1,0 +1,234 @@
+"""Driving a running daemon from Python, as `graspctl` does from a shell: commands, events,
+state, telemetry; and, for simulated hardware, the simulator's side of the wire (the user's
+arm moving the wrist, the simulator's ground truth). The demo, the benchmark and the tests
+use it. `start_daemon` launches `graspd run --sim` on a loopback endpoint.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from collections.abc import Callable, Sequence
+from typing import IO, Any
+
+import numpy as np
+import zenoh
+
+from drivers import wire
+
+
+def free_endpoint() -> str:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def client_config(endpoint: str, timeout_ms: int = 5000) -> dict[str, Any]:
+    return {
+        "mode": "client",
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "listen": {"endpoints": []},
+        "connect": {"endpoints": [endpoint], "timeout_ms": timeout_ms},
+    }
+
+
+class DaemonClient:
+    """A zenoh client of one daemon. Events, states and telemetry are recorded as they come
+    (thread-safe); `wait_event` blocks until one matches."""
+
+    def __init__(
+        self, endpoint: str, hand: str = "left", prefix: str = "graspd", timeout_s: float = 30.0
+    ) -> None:
+        self.endpoint = endpoint
+        self.base = f"{prefix}/{hand}"
+        self.keys = wire.DeviceKeys(prefix)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                conf = zenoh.Config.from_json5(json.dumps(client_config(endpoint)))
+                self.z = zenoh.open(conf)
+                break
+            except zenoh.ZError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.2)
+        self._cond = threading.Condition()
+        self.events: list[dict[str, Any]] = []
+        self.states: list[dict[str, Any]] = []
+        self.telemetry: list[dict[str, Any]] = []
+        self.sim_status: list[dict[str, Any]] = []
+        self._subs = [
+            self.z.declare_subscriber(f"{self.base}/events", self._recorder(self.events)),
+            self.z.declare_subscriber(f"{self.base}/state", self._recorder(self.states, 2000)),
+            self.z.declare_subscriber(
+                f"{self.base}/telemetry/timing", self._recorder(self.telemetry, 1000)
+            ),
+            self.z.declare_subscriber(self.keys.sim_status, self._recorder(self.sim_status, 100)),
+        ]
+        self._wrist_pub = self.z.declare_publisher(self.keys.wrist_command)
+        self._wrist_pose: np.ndarray | None = None
+        self._subs.append(self.z.declare_subscriber(self.keys.wrist_pose, self._on_pose))
+
+    def _on_pose(self, sample: zenoh.Sample) -> None:
+        try:
+            _, pose = wire.decode_pose(sample.payload.to_bytes())
+        except wire.WireError:
+            return
+        self._wrist_pose = pose
+
+    def wrist_pose(self, timeout_s: float = 10.0) -> np.ndarray:
+        """The simulated wrist's world_T_hand, as the simulator publishes it."""
+        return self.wait_for(lambda: self._wrist_pose, timeout_s)
+
+    def _recorder(self, into: list, keep: int | None = None) -> Callable[[zenoh.Sample], None]:
+        def record(sample: zenoh.Sample) -> None:
+            try:
+                value = json.loads(sample.payload.to_bytes())
+            except ValueError:
+                return
+            with self._cond:
+                into.append(value)
+                if keep is not None and len(into) > keep:
+                    del into[: len(into) - keep]
+                self._cond.notify_all()
+
+        return record
+
+    def command(self, verb: str, timeout_s: float = 10.0, **body: Any) -> dict[str, Any]:
+        """Send a command ({"v": 1} added unless given), return the reply."""
+        payload = json.dumps({"v": 1, **body})
+        return self.raw(verb, payload.encode(), timeout_s)
+
+    def raw(self, verb: str, payload: bytes, timeout_s: float = 10.0) -> dict[str, Any]:
+        replies = list(self.z.get(f"{self.base}/cmd/{verb}", payload=payload, timeout=timeout_s))
+        for r in replies:
+            if r.ok is not None:
+                return json.loads(r.ok.payload.to_bytes())
+        raise TimeoutError(f"no reply to {verb} within {timeout_s} s")
+
+    def grasp(self, **body: Any) -> dict[str, Any]:
+        return self.command("grasp", id=body.pop("id", uuid.uuid4().hex), **body)
+
+    def wait_event(
+        self,
+        predicate: Callable[[dict[str, Any]], bool],
+        timeout_s: float,
+        since: int = 0,
+    ) -> dict[str, Any]:
+        """The first event (from index `since`) that matches; TimeoutError naming the last
+        events seen otherwise."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                for e in self.events[since:]:
+                    if predicate(e):
+                        return e
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    tail = [
+                        (e.get("event"), e.get("detail") or e.get("reason"))
+                        for e in self.events[-8:]
+                    ]
+                    raise TimeoutError(f"no matching event in {timeout_s} s; last: {tail}")
+                self._cond.wait(left)
+
+    def wait_for(self, what: Callable[[], Any], timeout_s: float) -> Any:
+        """Poll `what` until it returns a value that is not None."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            value = what()
+            if value is not None:
+                return value
+            time.sleep(0.05)
+        raise TimeoutError(f"not within {timeout_s} s")
+
+    def latest_state(self) -> dict[str, Any] | None:
+        with self._cond:
+            return self.states[-1] if self.states else None
+
+    def next_sim_status(self, timeout_s: float = 10.0) -> dict[str, Any]:
+        with self._cond:
+            n = len(self.sim_status)
+        return self.wait_for(
+            lambda: self.sim_status[-1] if len(self.sim_status) > n else None, timeout_s
+        )
+
+    def move_wrist(self, world_T_hand: np.ndarray) -> None:
+        """The user's arm (the simulator's wrist carrier) moving the hand."""
+        self._wrist_pub.put(wire.encode_pose(np.asarray(world_T_hand), time.monotonic_ns()))
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+        self._wrist_pub.undeclare()
+        self.z.close()
+
+    def __enter__(self) -> DaemonClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def daemon_command(
+    endpoint: str, sim: str = "spawn", overrides: Sequence[str] = (), config: str | None = None
+) -> list[str]:
+    args = [sys.executable, "-m", "service.cli", "run", "--sim", sim]
+    if config is not None:
+        args += ["--config", config]
+    args += ["--set", f"zenoh.listen={json.dumps(endpoint)}"]
+    for o in overrides:
+        args += ["--set", o]
+    return args
+
+
+def start_daemon(
+    endpoint: str,
+    sim: str = "spawn",
+    overrides: Sequence[str] = (),
+    stderr: int | IO[str] | None = None,
+    config: str | None = None,
+) -> subprocess.Popen[str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("GRASPD_")}
+    return subprocess.Popen(
+        daemon_command(endpoint, sim, overrides, config),
+        stdout=subprocess.DEVNULL,
+        stderr=stderr,
+        text=True,
+        env=env,
+    )
+
+
+def stop_daemon(proc: subprocess.Popen, timeout_s: float = 60.0) -> int:
+    """SIGTERM and wait; SIGKILL if it does not stop in time. Its exit code."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return int(proc.returncode)
+
+
+def wait_ready(client: DaemonClient, proc: subprocess.Popen, timeout_s: float) -> dict[str, Any]:
+    """Poll status until the daemon says it is ready (or it exits)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"the daemon exited with code {proc.returncode}")
+        try:
+            status = client.command("status", timeout_s=2.0)
+        except TimeoutError:
+            continue
+        if status.get("ready"):
+            return status
+        time.sleep(0.2)
+    raise TimeoutError(f"the daemon was not ready within {timeout_s} s")
