@@ -61,6 +61,11 @@ class DeviceKeys:
     def sim_status(self) -> str:
         return f"{self.prefix}/dev/sim/status"
 
+    @property
+    def sim_reset(self) -> str:
+        """Simulator only: put the objects and the hand's carrier back where the scene began."""
+        return f"{self.prefix}/dev/sim/reset"
+
 
 def _loads(data: bytes | bytearray | memoryview, what: str) -> dict[str, Any]:
     try:

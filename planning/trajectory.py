@@ -487,6 +487,7 @@ class OnlineTracker:
         self._ready = False
         self._moving_target = False  # target velocity != 0: brake to rest once it is reached
         self.last_error: TrackerStatus | None = None  # sticky until reset() or set_target()
+        self.invalid_reason = ""  # Ruckig's words for the last INVALID_INPUT
         # Whether the joints of the current motion arrive together; False for hold() and for a
         # retarget whose synchronised profile would have left the joint limits.
         self.synchronized = False
@@ -591,6 +592,7 @@ class OnlineTracker:
         inp.target_position = q.tolist()
         inp.target_velocity = v.tolist()
         inp.target_acceleration = self._zeros
+        _tidy(inp)
         status = self._vet(inp)
         if status == TrackerStatus.POSITION_LIMITS:
             # Retargeting a moving hand: Ruckig's synchronised profile may overshoot a joint
@@ -716,7 +718,8 @@ class OnlineTracker:
         """Compute offline the trajectory the next update() will follow and check it."""
         try:
             result = self._check_otg.calculate(inp, self._check_traj)
-        except Exception:
+        except Exception as exc:  # Ruckig's input validation raises
+            self.invalid_reason = str(exc)
             return TrackerStatus.INVALID_INPUT
         if result != Result.Working:
             return _RUCKIG_ERRORS.get(result, TrackerStatus.CALCULATION_FAILED)
@@ -740,3 +743,21 @@ class OnlineTracker:
         except Exception:
             return False
         return not _extrema_outside(self._check_traj, self._lower, self._upper)
+
+
+# Below these, a state value is round-off from Ruckig's own integration (seen: 2e-16 rad/s,
+# 2e-15 rad/s^2 at rest). Ruckig's profile search can fail on such a residue when the target
+# sits within round-off of the current position ("error in step 2"), so they are made exact.
+_TINY_V = 1e-10
+_TINY_A = 1e-8
+_TINY_Q = 1e-10
+
+
+def _tidy(inp: InputParameter) -> None:
+    """Zero round-off velocities and accelerations in the current state, and put a target
+    within round-off of the current position exactly on it."""
+    cq = inp.current_position
+    cv = [0.0 if abs(x) < _TINY_V else x for x in inp.current_velocity]
+    ca = [0.0 if abs(x) < _TINY_A else x for x in inp.current_acceleration]
+    tq = [c if abs(t - c) < _TINY_Q else t for t, c in zip(inp.target_position, cq, strict=True)]
+    inp.current_velocity, inp.current_acceleration, inp.target_position = cv, ca, tq

@@ -82,6 +82,8 @@ class SimServer:
         self.world, self.objects = build_scene(settings, request, renderer)
         self._rng = np.random.default_rng(request.seed) if noise else None
         self._inbox = _Inbox()
+        self._start_poses = [self.world.object_pose(o) for o in self.objects]
+        self._start_wrist = self.world.wrist_pose()
 
     def _subscriber(
         self, kind: str, decode: Callable[[bytes], object]
@@ -104,6 +106,10 @@ class SimServer:
                 w.set_force_limits(items["force"])  # type: ignore[arg-type]
             if "wrist" in items:
                 w.command_wrist(items["wrist"][1])  # type: ignore[index]
+            if "reset" in items:
+                w.place_hand(self._start_wrist)
+                for obj, pose in zip(self.objects, self._start_poses, strict=True):
+                    w.place_object(obj, pose)
         except ValueError as exc:  # a decodable but unusable command changes nothing
             self._inbox.bad += 1
             print(f"graspd sim: refused a command: {exc}", file=sys.stderr)
@@ -122,6 +128,9 @@ class SimServer:
             ),
             session.declare_subscriber(
                 self.keys.wrist_command, self._subscriber("wrist", wire.decode_pose)
+            ),
+            session.declare_subscriber(
+                self.keys.sim_reset, self._subscriber("reset", lambda data: True)
             ),
         ]
         pubs = {

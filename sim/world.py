@@ -290,6 +290,10 @@ class SimWorld:
         pb.resetBasePositionAndOrientation(body, pos, quat, **self._c)
         pb.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0], **self._c)
 
+    def place_object(self, obj: SceneObject, world_T_obj: np.ndarray) -> None:
+        """Put an object at a pose (its own frame), at rest."""
+        self._set_link_pose(obj.body, obj.link_T_com, np.asarray(world_T_obj, dtype=float))
+
     def object_pose(self, obj: SceneObject) -> np.ndarray:
         """world_T_obj (the object's own frame, not its centre of mass)."""
         pos, quat = pb.getBasePositionAndOrientation(obj.body, **self._c)

@@ -295,7 +295,10 @@ class ControlLoop:
         if status.is_error:
             self._waypoints.clear()
             self._tag = None
-            self._emit(EventKind.COMMAND_REFUSED, f"target refused by the tracker: {status.name}")
+            why = f" ({self._tracker.invalid_reason})" if status.name == "INVALID_INPUT" else ""
+            self._emit(
+                EventKind.COMMAND_REFUSED, f"target refused by the tracker: {status.name}{why}"
+            )
             return
         self._moving = True
 

@@ -6,6 +6,10 @@ break under fork) running `target(conn, *args)`. Messages from it arrive on the 
 `last_heard_ns`, which is how a hung child is told from a busy one. The daemon decides what a
 death or a silence means; this module only starts, stops, kills and reports.
 
+Sending never blocks the asyncio loop: a child that stops reading (hung, or frozen) would
+fill the pipe's buffer with a scene or two and block the writer, so messages go through a
+queue that a sender thread drains into the pipe.
+
 A child that loses its parent (the pipe's far end closes) exits by itself: workers must treat
 EOF on their pipe as "stop".
 """
@@ -15,6 +19,8 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import multiprocessing
+import queue
+import threading
 import time
 from collections.abc import Callable
 from multiprocessing.connection import Connection
@@ -41,6 +47,7 @@ class Child:
         self._proc: BaseProcess | None = None
         self._conn: Connection | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
+        self._outbox: queue.SimpleQueue | None = None
         self.last_heard_ns = 0
         self.started_ns = 0
         self.starts = 0
@@ -67,16 +74,17 @@ class Child:
         self.started_ns = self.last_heard_ns = time.monotonic_ns()
         self.starts += 1
         self._loop.add_reader(parent.fileno(), self._readable)
+        self._outbox = queue.SimpleQueue()
+        threading.Thread(
+            target=_drain, args=(self._outbox, parent), name=f"graspd-{self.name}-tx", daemon=True
+        ).start()
 
     def send(self, message: tuple[Any, ...]) -> bool:
-        """False when the child cannot be reached (it is dead or stopping)."""
-        if self._conn is None:
+        """Queue a message for the child; False when it cannot be reached (not running)."""
+        if self._conn is None or self._outbox is None:
             return False
-        try:
-            self._conn.send(message)
-            return True
-        except (OSError, ValueError):
-            return False
+        self._outbox.put(message)
+        return True
 
     def _readable(self) -> None:
         conn = self._conn
@@ -92,6 +100,9 @@ class Child:
             self._on_exit(self._exit_text())
 
     def _detach(self) -> None:
+        if self._outbox is not None:
+            self._outbox.put(None)  # ends the sender thread
+            self._outbox = None
         if self._conn is not None:
             if self._loop is not None:
                 with contextlib.suppress(Exception):
@@ -104,8 +115,11 @@ class Child:
         proc = self._proc
         if proc is None:
             return "not started"
-        proc.join(0.2)
-        code = proc.exitcode
+        try:
+            proc.join(0.2)
+            code = proc.exitcode
+        except ValueError:  # closed: it was stopped on purpose
+            return "stopped"
         if code is None:
             return "its pipe closed, the process still runs"
         return f"exit code {code}" if code >= 0 else f"killed by signal {-code}"
@@ -137,3 +151,12 @@ class Child:
 
     def silent_s(self, now_ns: int | None = None) -> float:
         return ((now_ns or time.monotonic_ns()) - self.last_heard_ns) / 1e9
+
+
+def _drain(outbox: queue.SimpleQueue, conn: Connection) -> None:
+    """The sender thread: pipe writes may block on a child that does not read."""
+    while (message := outbox.get()) is not None:
+        try:
+            conn.send(message)
+        except (OSError, ValueError):
+            return  # the child is gone; the reader side reports it

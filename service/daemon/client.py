@@ -160,6 +160,13 @@ class DaemonClient:
             lambda: self.sim_status[-1] if len(self.sim_status) > n else None, timeout_s
         )
 
+    def reset_scene(self, timeout_s: float = 10.0) -> None:
+        """The simulator puts the objects and the wrist back where its scene began (the
+        hand's joints stay as the daemon commands them: open it first)."""
+        self.z.put(self.keys.sim_reset, b"{}")
+        self.next_sim_status(timeout_s)  # a status after the reset
+        time.sleep(1.0)  # older than a grasp's freshness bound: scenes after it decide
+
     def move_wrist(self, world_T_hand: np.ndarray) -> None:
         """The user's arm (the simulator's wrist carrier) moving the hand."""
         self._wrist_pub.put(wire.encode_pose(np.asarray(world_T_hand), time.monotonic_ns()))

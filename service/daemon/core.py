@@ -186,6 +186,7 @@ class Daemon:
             self._hand, s, self._lo, self._hi, on_event=self._control_event_threadsafe
         )
         self.control.start(first_state_timeout_s=s.daemon.start_timeout_s)
+        self._declare_publishers(z)
         self._maybe_resume(state)
         self._declare_api(z)
         for coro in (
@@ -242,14 +243,16 @@ class Daemon:
         self._grip_on = True
         self._do(self.supervisor.on_resume(fingers))
 
-    def _declare_api(self, z: zenoh.Session) -> None:
-        self._declared.append(z.declare_queryable(f"{self.key_cmd}/**", self._on_query))
+    def _declare_publishers(self, z: zenoh.Session) -> None:
         for name, key in (
             ("state", self.key_state),
             ("events", self.key_events),
             ("telemetry", self.key_telemetry),
         ):
             self._pubs[name] = z.declare_publisher(key)
+
+    def _declare_api(self, z: zenoh.Session) -> None:
+        self._declared.append(z.declare_queryable(f"{self.key_cmd}/**", self._on_query))
         self._declared.append(z.liveliness().declare_token(self.key_alive))
 
     async def _shutdown(self) -> None:

@@ -652,3 +652,28 @@ def test_random_online_motions_stay_within_all_limits(
         np.vstack([q0, q1, q2]), np.vstack([ZERO, v1, v2]), np.vstack([ZERO, a1, a2])
     )
     np.testing.assert_allclose(tracker.q, goal, atol=REACH)
+
+
+def test_a_target_within_round_off_of_a_resting_state_is_taken() -> None:
+    """Seen in the daemon: at rest after Ruckig's own integration (velocities of 1e-16 rad/s,
+    accelerations of 2e-15 rad/s^2) the same target again made Ruckig fail its profile search
+    ("error in step 2 in dof: 4"), and every grip update was refused. Such residues are
+    round-off, and the state below is the one logged."""
+    q = np.array([0.002496195861009874, 1.639497533025866, 0, 0.8144160245173702,
+                  1.106853764369559, 1.140500577273807, 1.042188712181623])  # fmt: skip
+    v = np.array([0, 4.366195353953945e-17, 0, 4.366195353953945e-17, 2.220446049250313e-16,
+                  2.220446049250313e-16, -3.469446951953604e-17])  # fmt: skip
+    a = np.array([0, 2.220446049250313e-15, 0, 2.220446049250313e-15, 0, 0, 0])
+    target = q.copy()
+    target[3] = 0.8144160245173704
+    tracker = OnlineTracker(LIMITS, DT, LO, HI)
+    assert tracker.reset(np.clip(q, LO, HI), v, a) == TrackerStatus.WORKING
+    inp = tracker._inp  # the logged state exactly, as Ruckig's own integration left it
+    inp.current_position, inp.current_velocity, inp.current_acceleration = (
+        q.tolist(),
+        v.tolist(),
+        a.tolist(),
+    )
+    assert tracker.set_target(np.clip(target, LO, HI)) == TrackerStatus.WORKING
+    for _ in range(5):
+        assert not tracker.step().is_error

@@ -104,11 +104,15 @@ def grasp_and_hold(client: DaemonClient, cid: str, **body) -> list[dict]:
     return [e for e in client.events[n:] if e.get("id") == cid]
 
 
-def release(client: DaemonClient, cid: str) -> None:
+def release(client: DaemonClient, cid: str, reset: bool = True) -> None:
+    """Release and wait until open; then (by default) put the scene back as it began: a grasp
+    and its release nudge the object, and the next test wants it where the scene put it."""
     n = len(client.events)
     reply = client.command("release", id=cid)
     assert reply["ok"], reply
     client.wait_event(lambda e: e.get("id") == cid and e["event"] == "released", GRASP_S, n)
+    if reset:
+        client.reset_scene()
 
 
 def settle(seconds: float) -> None:
