@@ -136,16 +136,32 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.target == "control":
         from service.bench import control_bench
 
-        rows_c, notes = control_bench.run(settings, args.seconds)
+        latency: list = []
+        if args.daemon:
+            from service.bench import daemon_bench
+
+            rows_c, latency, notes = daemon_bench.run(
+                settings, args.seconds, args.grasps, args.overrides
+            )
+        else:
+            rows_c, notes = control_bench.run(settings, args.seconds)
         if args.json:
             out = {
                 "bench": "control",
+                "daemon": bool(args.daemon),
                 "rows": [{"case": n, **s.as_dict()} for n, s in rows_c],
+                "latency_ms": [
+                    {k: v / 1e3 if k.endswith("_us") else v for k, v in r.as_dict().items()}
+                    for r in latency
+                ],
                 "notes": notes,
             }
             print(json.dumps(out, indent=2))
         else:
             print(control_bench.table(rows_c))
+            if latency:
+                print()
+                print(table(latency, "ms"))
             for note in notes:
                 print(note)
         return 0
@@ -353,6 +369,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--seconds", type=float, default=20.0, help="control: seconds per case (default 20)"
+    )
+    p.add_argument(
+        "--daemon",
+        action="store_true",
+        help="control: measure inside `graspd run --sim` (idle, then grasp cycles) and the "
+        "grasp request -> first joint command latency; --set overrides go to the daemon",
+    )
+    p.add_argument(
+        "--grasps", type=int, default=20, help="control --daemon: at least this many grasps"
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print JSON")

@@ -1,47 +1,36 @@
-"""`make demo`: the best end-to-end run graspd has so far.
+"""`make demo`: graspd end to end, as a user would run it.
 
 1. The kinematic model: the configured O7 closes from open to a power grasp; fingertip
    positions and the raw O7 position frames per step; a picture of the hand.
-2. The simulated hardware driven over zenoh: the real-time simulator starts in its own process
-   with the paper's cylinder in the grasp region and connects to this process's zenoh endpoint
-   (loopback, a free port), as hardware would connect to the daemon. Over the wire this
-   process reads a camera frame (saved as a frame directory and a picture), perceives the
-   cylinder and plans a grasp of it (perception and the grasp planner, wrist fixed), runs the
-   plan's waypoints through the 1 kHz control loop (Ruckig, safety holds, 100 Hz to the
-   hand), hands over to grip
-   control (`service.control.grip`: close to contact, press with the force limit, tighten on
-   slip), lifts the wrist 10 cm and holds, then reports contact forces and, from the
-   simulator's ground truth, whether the cylinder stayed put in the hand. The daemon (issue 6)
-   will run this through its control loop and a zenoh API.
+2. The daemon in simulated-hardware mode, driven over zenoh like `graspctl` would: `graspd
+   run --sim` starts on a free loopback port (its simulator, perception worker and planning
+   process with it), this process connects as a client, saves the camera's view, asks for a
+   grasp of the paper's cylinder and prints the daemon's events as they come (plan timings,
+   the latency to the first joint command, each finger's confirmed contact). Then, as the
+   user's arm, it lifts the wrist 10 cm and holds 5 s, judges from the simulator's ground
+   truth whether the cylinder stayed in the hand, lowers it, releases, reports the control
+   loop's timing, draws the grasp's timeline and stops the daemon with SIGTERM.
 """
 
 from __future__ import annotations
 
-import json
-import socket
-import subprocess
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from config import GraspdSettings
-from config.o7 import FINGERS
-from drivers import wire
-from drivers.frame_dir import write_frame_dir
+from config.o7 import ACTUATED_JOINTS, FINGERS
 from drivers.o7_units import CAN_ORDER, PositionMap
 from planning.hand_model import HandModel
-from service.control.grip import GripController
-from service.control.loop import ControlLoop, EventKind
-from service.sim_process import spawn_simulator, stop_process
 
 # Fraction of each actuated joint's range at the end of the kinematic closing motion.
 _CLOSED_FRACTION = np.array([0.85, 0.35, 0.9, 0.8, 0.8, 0.8, 0.8])
 _LIFT_M = 0.10
-_HOLD_S = 3.0
-_WAIT_S = 60.0  # generous: the simulator starts in a few seconds
+_HOLD_S = 5.0
 _SLIP_BOUND_M = 0.02
+_START_S = 240.0  # generous: the daemon's workers and simulator start in 10-30 s
+_GRASP_S = 90.0
 
 
 def _skeleton(model: HandModel, q: np.ndarray) -> dict[str, np.ndarray]:
@@ -128,12 +117,6 @@ def kinematic_part(settings: GraspdSettings, out_dir: Path, steps: int) -> None:
     print(f"picture: {picture}")
 
 
-def _free_endpoint() -> str:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
-
 def _camera_picture(frame, path: Path) -> None:
     import matplotlib
 
@@ -154,200 +137,194 @@ def _camera_picture(frame, path: Path) -> None:
     plt.close(fig)
 
 
-def _plan(settings: GraspdSettings, frame, positions_rad: np.ndarray):
-    """Perception and the grasp planner (wrist fixed, inline) on the camera's frame."""
-    from config.o7 import ACTUATED_JOINTS
-    from perception.pipeline import perceive
-    from planning.grasp_types import PlanRequest
-    from planning.planner import GraspPlanner
-    from service.perceive_cli import hand_model, hand_shape_for
+def _timeline_picture(states: list[dict], events: list[dict], path: Path) -> None:
+    """Joint commands and positions, and the contact signals, over the grasp."""
+    import matplotlib
 
-    joints = dict(zip(ACTUATED_JOINTS, np.asarray(positions_rad).tolist(), strict=True))
-    scene = perceive(frame, settings.for_perception(), hand_shape_for(settings, joints)).scene
-    model = hand_model(settings)
-    planner = GraspPlanner(
-        settings.for_planning(),
-        model=model,
-        leaf_size=settings.perception.bvh_leaf_size,
-        point_radius_m=settings.perception.voxel_size_m / 2,
-    )
-    plan = planner.plan(scene, model.clamp(np.asarray(positions_rad)), PlanRequest())
-    if plan.ok:
-        print(
-            f"  perceived in {scene.timings_ms.get('total', float('nan')):.1f} ms, planned in "
-            f"{plan.timings_ms['total']:.1f} ms ({plan.mode}); contacts:"
-        )
-        for f, fp in plan.fingers.items():
-            where = (
-                "open"
-                if fp.contact_hand is None
-                else f"{fp.link} at ({', '.join(f'{v * 1e3:.0f}' for v in fp.contact_hand)}) mm"
-            )
-            print(f"    {f:<7} {where}")
-    return plan
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
 
-
-def _reached(events) -> bool | None:
+    states = [s for s in states if s.get("positions_rad") and s.get("contacts")]
+    if not states:
+        return
+    t0 = states[0]["stamp_ns"]
+    t = np.array([(s["stamp_ns"] - t0) / 1e9 for s in states])
+    fig, (ax_q, ax_c) = plt.subplots(2, 1, figsize=(11, 7), sharex=True)
+    colours = plt.cm.tab10(np.arange(len(ACTUATED_JOINTS)))
+    for j, c in zip(ACTUATED_JOINTS, colours, strict=True):
+        ax_q.plot(t, [s["positions_rad"][j] for s in states], color=c, lw=1.5, label=j)
+        ax_q.plot(t, [s["targets_rad"][j] for s in states], color=c, lw=0.8, ls="--")
+    ax_q.set_ylabel("joint (rad): measured, commanded --")
+    ax_q.legend(fontsize=7, ncol=4, loc="upper left")
+    for f in FINGERS:
+        ax_c.plot(t, [s["contacts"][f] for s in states], lw=1.4, label=f)
+    ax_c.set_ylabel("contact signal c_i(t) (N)")
+    ax_c.set_xlabel("time (s)")
+    ax_c.legend(fontsize=8, ncol=5, loc="upper left")
     for e in events:
-        if e.is_fault:
-            raise RuntimeError(f"the control loop holds on a fault: {e.kind}: {e.detail}")
-    return any(e.kind == EventKind.TARGET_REACHED for e in events) or None
+        if e["event"] in ("plan", "closing", "holding", "release", "released"):
+            x = (e["stamp_ns"] - t0) / 1e9
+            if 0 <= x <= t[-1]:
+                for ax in (ax_q, ax_c):
+                    ax.axvline(x, color="0.5", lw=0.8, ls=":")
+                ax_q.text(x, ax_q.get_ylim()[1], e["event"], fontsize=7, rotation=90, va="top")
+    fig.suptitle("graspd demo: the daemon grasps the cylinder, the arm lifts it, release")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
-class _Gripping:
-    """Grip control at the hand's 100 Hz: state in, targets and force limits out."""
-
-    def __init__(self, hand, grip: GripController, loop: ControlLoop) -> None:
-        self.hand, self.grip, self.loop = hand, grip, loop
-        self._force: list[float] | None = None
-
-    def step(self):
-        out = self.grip.update(self.hand.state())
-        force = out.force_n.tolist()
-        if force != self._force:
-            self.hand.set_force_limits(force)
-            self._force = force
-        self.loop.set_target(out.targets_rad)
-        faults = sorted(self.loop.faults)
-        if faults:
-            raise RuntimeError(f"the control loop holds on a fault: {faults}")
-        for event in out.events:
-            print(f"    grip: {event}")
-        return out
-
-    def run_until(self, done, timeout_s: float) -> None:
-        deadline = time.monotonic() + timeout_s
-        while not done(self.step()):
-            if time.monotonic() > deadline:
-                raise TimeoutError("the grip did not get there in time")
-            time.sleep(0.01)
-
-    def run_for(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.step()
-            time.sleep(0.01)
-
-
-def _wait(predicate, timeout_s: float = _WAIT_S):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value is not None:
-            return value
-        time.sleep(0.05)
-    raise TimeoutError("the simulator did not answer in time")
-
-
-def sim_part(settings: GraspdSettings, out_dir: Path) -> bool:
-    from service.remote_devices import RemoteCamera, RemoteHand, RemoteWrist
-    from service.zenoh_io import session
-
-    endpoint = _free_endpoint()
-    zs = replace(settings.zenoh, listen=endpoint)
-    keys = wire.DeviceKeys(zs.key_prefix)
-    log = out_dir / "simulator.log"
-    print(f"\nsimulated hardware over zenoh: starting `graspd sim run` -> {endpoint} (log: {log})")
-    statuses: list[dict] = []
-    with session(zs.session_config()) as z, log.open("w") as log_file:
-        proc = spawn_simulator(endpoint, ("cylinder",), "front", subprocess.DEVNULL, log_file)
-        status_sub = z.declare_subscriber(
-            keys.sim_status, lambda s: statuses.append(json.loads(s.payload.to_bytes()))
+def _say(event: dict, t0: float) -> None:
+    kind = event["event"]
+    extra = ""
+    if kind == "plan":
+        timings = event.get("timings_ms", {})
+        extra = (
+            f"{event.get('plan_mode')} grasp, fingers {', '.join(event.get('fingers', []))}; "
+            f"planned in {timings.get('total', float('nan')):.1f} ms"
         )
-        loop: ControlLoop | None = None
-        hand, camera, wrist = (
-            RemoteHand(z, keys),
-            RemoteCamera(z, keys, _WAIT_S),
-            RemoteWrist(z, keys),
-        )
+    elif kind == "first_command":
+        extra = f"grasp request -> first joint command {event['latency_ms']:.1f} ms"
+    elif kind in ("grip", "fault", "worker_lost", "control", "gave_up", "out_of_reach"):
+        extra = str(event.get("detail") or event.get("reason") or event.get("kind") or "")
+    print(f"  {time.monotonic() - t0:6.2f} s  {kind:<14} {extra}")
+
+
+def _object_world(status: dict, world_T_hand: np.ndarray) -> np.ndarray:
+    return world_T_hand @ np.asarray(status["objects"][0]["hand_T_obj"])
+
+
+def _move_wrist(client, target: np.ndarray) -> None:
+    """The user's arm moves the hand (the simulator's wrist carrier)."""
+    client.move_wrist(target)
+    client.wait_for(
+        lambda: True if np.linalg.norm(client.wrist_pose()[:3, 3] - target[:3, 3]) < 3e-3 else None,
+        30.0,
+    )
+
+
+def _save_camera_view(client, out_dir: Path) -> None:
+    from drivers import wire
+
+    frames: list = []
+    sub = client.z.declare_subscriber(
+        client.keys.camera_frame, lambda s: frames.append(s.payload.to_bytes())
+    )
+    try:
+        client.wait_for(lambda: frames[-1] if frames else None, 30.0)
+    finally:
+        sub.undeclare()
+    frame = wire.decode_frame(frames[-1])
+    path = out_dir / "camera_front.png"
+    _camera_picture(frame, path)
+    print(f"  camera frame {frame.intrinsics.width}x{frame.intrinsics.height} -> {path}")
+
+
+def _grasp(client, cid: str, force: str) -> dict:
+    """Ask for a grasp; print its events until it holds or gives up; the last one."""
+    import json
+
+    t0 = time.monotonic()
+    seen = len(client.events)
+    print(f"  grasp over zenoh ({client.base}/cmd/grasp, id {cid}):")
+    print(f"  {0.0:6.2f} s  reply          {json.dumps(client.grasp(id=cid, force=force))}")
+    while True:
+        event = client.wait_event(lambda e: True, _GRASP_S, seen)
+        seen = client.events.index(event, seen) + 1
+        if event.get("id") == cid or event["event"] in ("fault", "worker_lost"):
+            _say(event, t0)
+        if event.get("id") == cid and event["event"] in ("holding", "gave_up", "out_of_reach"):
+            return event
+        if event["event"] == "fault":
+            return event
+
+
+def _lift_and_judge(client, settings: GraspdSettings, start: np.ndarray) -> bool:
+    """Lift 10 cm, hold, and judge by the simulator's truth whether the cylinder stayed."""
+    before = client.next_sim_status()
+    lifted = start.copy()
+    lifted[2, 3] += _LIFT_M
+    _move_wrist(client, lifted)
+    up = client.next_sim_status()
+    time.sleep(_HOLD_S)
+    after = client.next_sim_status()
+    in_hand = [np.asarray(s["objects"][0]["hand_T_obj"])[:3, 3] for s in (up, after)]
+    drift = float(np.linalg.norm(in_hand[1] - in_hand[0]))
+    z0 = _object_world(before, start)[2, 3]
+    rise = float(_object_world(after, client.wrist_pose())[2, 3] - z0)
+    contacts = client.latest_state()["contacts"]
+    touching = [f for f, c in contacts.items() if c >= settings.grip.contact_threshold_n]
+    print(
+        f"  lifted {_LIFT_M * 100:.0f} cm, held {_HOLD_S:.0f} s (the simulator's truth): the "
+        f"cylinder rose {rise * 100:.1f} cm and moved {drift * 1000:.1f} mm in the hand"
+    )
+    print("  contact " + ", ".join(f"{f} {contacts[f]:.1f} N" for f in FINGERS))
+    return drift < _SLIP_BOUND_M and rise > 0.8 * _LIFT_M and len(touching) >= 3
+
+
+def _report_timing(client) -> None:
+    telemetry = client.wait_for(lambda: client.telemetry[-1] if client.telemetry else None, 10.0)
+    loop, stages = telemetry["loop"], telemetry["stages"]
+    print(
+        f"  control loop at {loop['rate_hz']:.0f} Hz, last {loop['window_ticks']} ticks: lateness "
+        f"p50 {loop['p50_us']:.0f} us, p99 {loop['p99_us']:.0f} us, max {loop['max_us']:.0f} us; "
+        f"{loop['overruns']} overruns since start; perception {stages['perception_ms']['median']} "
+        "ms median (`graspd bench control --daemon` measures these on a quiet machine)"
+    )
+
+
+def daemon_part(settings: GraspdSettings, out_dir: Path) -> bool:
+    from service.daemon.client import (
+        DaemonClient,
+        free_endpoint,
+        start_daemon,
+        stop_daemon,
+        wait_ready,
+    )
+
+    endpoint = free_endpoint()
+    log = out_dir / "daemon.log"
+    print(f"\nthe daemon: `graspd run --sim` on {endpoint} (log: {log})")
+    with log.open("w") as log_file:
+        proc = start_daemon(endpoint, stderr=log_file)
+        client = None
         try:
-            hand.wait_state(_WAIT_S)
-            frame = camera.read()
-            frame_dir = write_frame_dir(
-                out_dir / "frame_front", frame, depth_scale=settings.camera.depth_scale_m
-            )
-            _camera_picture(frame, out_dir / "camera_front.png")
+            t_start = time.monotonic()
+            client = DaemonClient(endpoint, settings.hand.side, settings.zenoh.key_prefix, _START_S)
+            p = wait_ready(client, proc, _START_S)["processes"]
             print(
-                f"  camera frame {frame.intrinsics.width}x{frame.intrinsics.height} "
-                f"({frame.meta.get('renderer')} renderer) -> {frame_dir}, "
-                f"{out_dir / 'camera_front.png'}"
+                f"  ready in {time.monotonic() - t_start:.1f} s: daemon {p['daemon']}, simulator "
+                f"{p['simulator']}, perception {p['perception']}, planner {p['planner']} "
+                f"(pool {p['planner_pool']})"
             )
-            plan = _plan(settings, frame, hand.state().positions_rad)
-            if not plan.ok:
-                print(f"  no plan: {plan.code}: {plan.reason}")
+            _save_camera_view(client, out_dir)
+            start = client.wrist_pose()
+            n_events, n_states = len(client.events), len(client.states)
+            end = _grasp(client, "demo-grasp", settings.grip.default_level)
+            if end["event"] != "holding":
+                print(f"  result: NOT HELD ({end['event']})")
                 return False
-            force = settings.grip.levels_n[settings.grip.default_level]
-            hand.set_force_limits([force] * 5)
-            threshold = settings.grip.contact_threshold_n
-            limits = PositionMap.from_urdf(settings.hand.urdf)
-            lo, hi = limits.lower_rad, limits.upper_rad
-            # The control loop (1 kHz, Ruckig, its safety checks; 100 Hz to the hand) starts
-            # by holding the hand where it is, then runs the plan's waypoints: the thumb's
-            # path to the pre-shape, then the touch.
-            events: list = []
-            loop = ControlLoop(hand, settings, lo, hi, on_event=events.append)
-            loop.start()
-            loop.follow([*plan.thumb_path[1:], plan.q_grasp])
-            _wait(lambda: _reached(events))
-            # Grip control from here on: close to contact, then press with the force limit
-            # (and tighten on slip) at the hand's 100 Hz, through the lift and the hold.
-            grip = GripController(settings.grip, np.asarray(lo), np.asarray(hi))
-            grip.close(
-                plan.q_grasp, tuple(f for f, fp in plan.fingers.items() if fp.touching), force
+            held = _lift_and_judge(client, settings, start)
+            _move_wrist(client, start)
+            n = len(client.events)
+            client.command("release", id="demo-release")
+            client.wait_event(
+                lambda e: e.get("id") == "demo-release" and e["event"] == "released", _GRASP_S, n
             )
-            gripping = _Gripping(hand, grip, loop)
-            gripping.run_until(lambda out: out.holding, _WAIT_S)
-            gripping.run_for(1.0)
-            contact = hand.state().contact_n
-            print(
-                f"  closed ({settings.grip.default_level}, {force} N per finger): contact "
-                + ", ".join(f"{f} {c:.1f} N" for f, c in zip(FINGERS, contact, strict=True))
-            )
-            start = wrist.pose()
-            lifted = start.copy()
-            lifted[2, 3] += _LIFT_M
-            wrist.command_pose(lifted)
-            gripping.run_until(
-                lambda out: np.linalg.norm(wrist.pose()[:3, 3] - lifted[:3, 3]) < 2e-3, _WAIT_S
-            )
-            count = len(statuses)
-            _wait(lambda: statuses[-1] if len(statuses) > count else None)
-            before = np.asarray(statuses[-1]["objects"][0]["hand_T_obj"])
-            gripping.run_for(_HOLD_S)
-            count = len(statuses)
-            after_status = _wait(lambda: statuses[-1] if len(statuses) > count else None)
-            after = np.asarray(after_status["objects"][0]["hand_T_obj"])
-            slip = float(np.linalg.norm(after[:3, 3] - before[:3, 3]))
-            held = slip < _SLIP_BOUND_M and bool(
-                np.count_nonzero(hand.state().contact_n >= threshold) >= 3
-            )
-            print(
-                f"  lifted {_LIFT_M * 100:.0f} cm and held {_HOLD_S:.0f} s: cylinder moved "
-                f"{slip * 1000:.1f} mm in the hand; contact "
-                + ", ".join(f"{c:.1f}" for c in hand.state().contact_n)
-                + " N"
-            )
-            print(
-                f"  real-time factor {after_status['recent_realtime_factor']:.2f} (last "
-                f"second; {after_status['realtime_factor']:.2f} since start), "
-                f"{after_status['frames']} frames, hand touches table: "
-                f"{after_status['hand_touches_table']}"
-            )
-            print(
-                "  result: " + ("HELD" if held else "DROPPED") + " (perceived, planned, "
-                "streamed, gripped; the daemon itself comes with issue 6)"
-            )
+            print("  released: the hand opened (only `release` opens it)")
+            _report_timing(client)
+            picture = out_dir / "grasp_timeline.png"
+            _timeline_picture(client.states[n_states:], client.events[n_events:], picture)
+            print(f"  timeline: {picture}")
+            print("  result: " + ("HELD" if held else "DROPPED"))
             return held
         finally:
-            if loop is not None:
-                loop.stop()  # the hand keeps its last targets: it holds
-            status_sub.undeclare()
-            for device in (hand, camera, wrist):
-                device.close()
-            stop_process(proc, _WAIT_S)
+            if client is not None:
+                client.close()
+            print(f"  daemon stopped (SIGTERM, exit code {stop_daemon(proc)})")
 
 
 def run(settings: GraspdSettings, out_dir: Path, steps: int) -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     kinematic_part(settings, out_dir, steps)
-    return 0 if sim_part(settings, out_dir) else 1
+    return 0 if daemon_part(settings, out_dir) else 1

@@ -138,11 +138,12 @@ class ControlLoop:
         self._on_event = on_event or (lambda e: None)
         self._clock_ns = clock_ns
         self._lock = threading.Lock()
-        self._inbox: deque[tuple[str, object, str | None, bool]] = deque()
+        self._inbox: deque[tuple[str, object, str | None, bool, bool]] = deque()
         self._waypoints: deque[np.ndarray] = deque()
         self._active: set[EventKind] = set()  # faults currently on (reported once per onset)
         self._moving = False
         self._guard = False  # contact on any finger halts the current motion
+        self._track = True  # the current motion is checked for tracking error
         self._tag: str | None = None  # reported with the first command of the motion
         self._ticks = 0
         self._last_stamp: int | None = None
@@ -151,11 +152,17 @@ class ControlLoop:
         self._stop = threading.Event()
         self.stats = TimingStats()
         self.last_state: HandState | None = None
+        self.scheduling = "normal scheduling"  # what the loop's thread got
 
     # --- commands (any thread) ---------------------------------------------------------------
 
-    def set_target(self, q: Sequence[float], *, tag: str | None = None) -> None:
-        self._post("target", np.array(q, dtype=np.float64), tag)
+    def set_target(
+        self, q: Sequence[float], *, tag: str | None = None, check_tracking: bool = True
+    ) -> None:
+        """Go to q. Without `check_tracking` the motion is not halted for lagging joints:
+        for opening the hand (release), where a lagging finger endangers nothing and a halt
+        would leave the hand half open."""
+        self._post("target", np.array(q, dtype=np.float64), tag, False, check_tracking)
 
     def follow(
         self,
@@ -176,9 +183,16 @@ class ControlLoop:
         back new (a restarted simulator, a re-initialised hand), whose old targets mean nothing."""
         self._post("rebase", None)
 
-    def _post(self, kind: str, value: object, tag: str | None = None, guard: bool = False) -> None:
+    def _post(
+        self,
+        kind: str,
+        value: object,
+        tag: str | None = None,
+        guard: bool = False,
+        track: bool = True,
+    ) -> None:
         with self._lock:
-            self._inbox.append((kind, value, tag, guard))
+            self._inbox.append((kind, value, tag, guard, track))
 
     @property
     def commanded(self) -> np.ndarray:
@@ -265,12 +279,12 @@ class ControlLoop:
         with self._lock:
             items = list(self._inbox)
             self._inbox.clear()
-        for kind, value, tag, guard in items:
+        for kind, value, tag, guard, track in items:
             if kind == "hold":
                 self._waypoints.clear()
                 self._tracker.hold()
                 self._moving = self._guard = False
-                self._tag = None
+                self._tag, self._track = None, True
             elif kind == "rebase":
                 self._waypoints.clear()
                 self._moving = False
@@ -282,11 +296,11 @@ class ControlLoop:
                 )
             elif kind == "target":
                 self._waypoints.clear()
-                self._guard, self._tag = guard, tag
+                self._guard, self._tag, self._track = guard, tag, track
                 self._accept(value)  # type: ignore[arg-type]
             elif kind == "follow":
                 self._waypoints = deque(value)  # type: ignore[arg-type]
-                self._guard, self._tag = guard, tag
+                self._guard, self._tag, self._track = guard, tag, track
                 if self._waypoints:
                     self._accept(self._waypoints.popleft())
 
@@ -306,6 +320,8 @@ class ControlLoop:
         # A servo following a moving command trails it by about its speed times the state's
         # delay (link, servo response): the bound widens with the commanded speed by
         # `tracking_lag_s`, so only an error beyond that lag is something in the way.
+        if not self._track:
+            return  # an opening motion (and the rest after it) until the next command
         free = state.contact_n[_JOINT_FINGER] < self._contact_n
         err = np.abs(state.positions_rad - self._tracker.q)
         bound = self._track_max + np.abs(self._tracker.v) * self._track_lag_s
@@ -375,9 +391,10 @@ class ControlLoop:
         if self._sched_fifo:
             try:
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self._fifo_priority))
-                self._emit(EventKind.REALTIME, f"SCHED_FIFO priority {self._fifo_priority}")
+                self.scheduling = f"SCHED_FIFO priority {self._fifo_priority}"
             except (OSError, AttributeError) as exc:
-                self._emit(EventKind.REALTIME, f"SCHED_FIFO refused ({exc}); normal scheduling")
+                self.scheduling = f"SCHED_FIFO refused ({exc}); normal scheduling"
+            self._emit(EventKind.REALTIME, self.scheduling)
         timer = PeriodicTimer(self._period_s, self._spin_s, stats=self.stats)
         while not self._stop.is_set():
             timer.wait()

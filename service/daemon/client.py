@@ -202,8 +202,11 @@ def start_daemon(
     overrides: Sequence[str] = (),
     stderr: int | IO[str] | None = None,
     config: str | None = None,
+    env: dict[str, str] | None = None,
 ) -> subprocess.Popen[str]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("GRASPD_")}
+    """`graspd run --sim` as a child; GRASPD_* variables of this process are not passed on
+    (the daemon's settings come from `overrides`), `env` is added."""
+    env = {**{k: v for k, v in os.environ.items() if not k.startswith("GRASPD_")}, **(env or {})}
     return subprocess.Popen(
         daemon_command(endpoint, sim, overrides, config),
         stdout=subprocess.DEVNULL,

@@ -311,6 +311,8 @@ class Daemon:
             None,  # the simulator's messages go to the daemon's stderr (the journal)
             extra_args=extra,
         )
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, self._sim.pid, d.sim_nice)
         self._sim_starts += 1
 
     def _check_sim(self) -> None:
@@ -534,6 +536,7 @@ class Daemon:
             if loop is None
             else {
                 "running": loop.running,
+                "scheduling": loop.scheduling,
                 "faults": sorted(str(f) for f in loop.faults),
                 "timing": loop.stats.summary().as_dict(),
             },
@@ -588,7 +591,7 @@ class Daemon:
             self._stop_wrist(command=True)
         elif kind == "open":
             self._grip_on = False
-            loop.set_target(np.asarray(data))  # type: ignore[union-attr]
+            loop.set_target(np.asarray(data), check_tracking=False)  # type: ignore[union-attr]
         elif kind == "preshape":
             loop.set_target(data.applied_to(loop.commanded))  # type: ignore[union-attr]
         elif kind == "acknowledge":

@@ -81,6 +81,7 @@ def perception_main(conn: Connection, settings: GraspdSettings) -> None:
     from service.remote_devices import Latest, RemoteCamera
     from service.zenoh_io import session
 
+    os.nice(settings.daemon.perception_nice)
     zs = settings.zenoh
     keys = wire.DeviceKeys(zs.key_prefix)
     beat_s = settings.daemon.worker_heartbeat_s

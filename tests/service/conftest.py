@@ -1,5 +1,6 @@
-"""Fixtures that run the daemon: one shared `graspd run --sim` for the tests that only command
-and watch it, and helpers for the tests that need their own (they kill its parts)."""
+"""Fixtures that run the daemon: one shared `graspd run --sim` for the tests of a module that
+only command and watch it (module-scoped: two daemons with their simulators at once would
+crowd 2 cores), and helpers for the tests that need their own (they kill its parts)."""
 
 from __future__ import annotations
 
@@ -75,7 +76,7 @@ def running_daemon(
             stop_daemon(proc)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def sim_daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunningDaemon]:
     with running_daemon(tmp_path_factory.mktemp("daemon")) as d:
         yield d

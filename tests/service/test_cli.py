@@ -94,10 +94,19 @@ def test_bench_model_prints_table_and_json(graspd_bin: Path) -> None:
 def test_demo_prints_the_closing_and_saves_a_picture(graspd_bin: Path, tmp_path: Path) -> None:
     out = run(graspd_bin, "demo", "--out", str(tmp_path), "--steps", "4")
     assert out.returncode == 0, out.stderr
-    rows = [line for line in out.stdout.splitlines() if line.strip()[:1].isdigit()]
+    rows = [
+        line
+        for line in out.stdout.splitlines()
+        if line.strip()[:1].isdigit() and line.rstrip().endswith("]")
+    ]
     assert len(rows) == 4
     assert rows[0].rstrip().endswith("[255, 255, 255, 255, 255, 255, 255]")
     with Image.open(tmp_path / "hand_closing.png") as img:
         assert img.width > 400 and img.height > 300
-    # The simulated part perceives, plans and holds the cylinder (the simulator's truth).
-    assert "planned in" in out.stdout and "result: HELD" in out.stdout
+    # The daemon part: a grasp over zenoh, planned, held through the lift by the simulator's
+    # truth, released; the daemon stops cleanly.
+    assert "planned in" in out.stdout and "first joint command" in out.stdout
+    assert "result: HELD" in out.stdout and "exit code 0" in out.stdout
+    for picture in ("camera_front.png", "grasp_timeline.png"):
+        with Image.open(tmp_path / picture) as img:
+            assert img.width > 400

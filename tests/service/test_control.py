@@ -345,3 +345,15 @@ def test_rebase_holds_the_measured_state_and_clears_faults() -> None:
     loop.rebase()
     run(loop, clock, 50)
     assert not loop.faults and np.allclose(hand.commands[-1], hand.q, atol=1e-12)
+
+
+def test_opening_without_tracking_checks_is_not_halted_by_a_lagging_finger() -> None:
+    loop, hand, clock, events = make(LO + 0.8 * (HI - LO))
+    hand.blocked = {3: float(LO[3] + 0.8 * (HI[3] - LO[3]))}  # index lags far behind
+    loop.set_target(LO, check_tracking=False)
+    run(loop, clock, 4000)
+    assert EventKind.TRACKING_ERROR not in [e.kind for e in events]
+    assert np.allclose(loop.commanded, LO, atol=1e-9)
+    loop.set_target(LO + 0.5 * (HI - LO))  # checked again from the next motion on
+    run(loop, clock, 200)
+    assert EventKind.TRACKING_ERROR in [e.kind for e in events]
