@@ -205,9 +205,10 @@ class ControlLoop:
 
     # --- the loop ----------------------------------------------------------------------------
 
-    def begin(self, state: HandState) -> None:
-        """Take the hand's actual state as the start and hold it there."""
-        status = self._tracker.reset(state.positions_rad)
+    def begin(self, state: HandState, hold_at: np.ndarray | None = None) -> None:
+        """Take the hand's actual state as the start and hold it there; or, resuming a grip
+        found in place, hold at `hold_at` from the first tick (see `start`)."""
+        status = self._tracker.reset(state.positions_rad if hold_at is None else hold_at)
         if status.is_error:
             # Moving too fast to stop inside the limits, or outside them: hold where it is
             # measured, at rest (the hand's own firmware brakes); still never open.
@@ -358,9 +359,19 @@ class ControlLoop:
 
     # --- the thread --------------------------------------------------------------------------
 
-    def start(self, first_state_timeout_s: float = 10.0) -> None:
+    def start(
+        self,
+        first_state_timeout_s: float = 10.0,
+        resume: Callable[[HandState], np.ndarray | None] | None = None,
+    ) -> None:
         """Read the hand's state (waiting up to the timeout for one), hold it, and run the loop
-        on its own thread. Raises TimeoutError when the hand gives no state."""
+        on its own thread. Raises TimeoutError when the hand gives no state.
+
+        `resume(state)` may return the command to hold instead of the measured positions: a
+        daemon restarted while the hand grips keeps pressing the fingers in contact past where
+        they are measured (they are blocked by the object, so nothing moves), from the very
+        first tick; holding the measured positions would relax the grip until grip control
+        took over, long enough to drop what the hand holds."""
         deadline = time.monotonic() + first_state_timeout_s
         state = None
         while state is None:
@@ -370,7 +381,8 @@ class ControlLoop:
                 if time.monotonic() > deadline:
                     raise TimeoutError("the hand gave no state to start from") from None
                 time.sleep(0.01)
-        self.begin(state)
+        hold_at = None if resume is None else resume(state)
+        self.begin(state, None if hold_at is None else np.asarray(hold_at, dtype=np.float64))
         sys.setswitchinterval(SWITCH_INTERVAL_S)
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="graspd-control", daemon=True)

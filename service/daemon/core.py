@@ -181,13 +181,15 @@ class Daemon:
         self._hand = RemoteHand(z, self._keys)
         self._wrist = RemoteWrist(z, self._keys)
         systemd.status("starting: waiting for the hand")
-        state = await self._first_state(s.daemon.start_timeout_s)
+        await self._first_state(s.daemon.start_timeout_s)
         self.control = ControlLoop(
             self._hand, s, self._lo, self._hi, on_event=self._control_event_threadsafe
         )
-        self.control.start(first_state_timeout_s=s.daemon.start_timeout_s)
+        resumed: list[tuple[str, ...]] = []
+        self.control.start(s.daemon.start_timeout_s, lambda st: self._resume(st, resumed))
         self._declare_publishers(z)
-        self._maybe_resume(state)
+        if resumed:
+            self._do(self.supervisor.on_resume(resumed[0]))
         self._declare_api(z)
         for coro in (
             self._grip_task(),
@@ -233,15 +235,16 @@ class Daemon:
                     ) from None
                 await asyncio.sleep(0.02)
 
-    def _maybe_resume(self, state) -> None:
-        """The hand may already hold something (the daemon restarted): keep holding it."""
+    def _resume(self, state, resumed: list) -> np.ndarray | None:
+        """The hand may already hold something (the daemon restarted): the command that
+        keeps holding it, from the loop's first tick (None: hold the measured state)."""
         touching = int(np.count_nonzero(state.contact_n >= self.settings.grip.contact_threshold_n))
         if touching < self.settings.daemon.resume_min_contacts:
-            return
+            return None
         force = self.settings.grip.levels_n[self.settings.grip.default_level]
-        fingers = self._grip.resume(state, force)
+        resumed.append(self._grip.resume(state, force))
         self._grip_on = True
-        self._do(self.supervisor.on_resume(fingers))
+        return self._grip.update(state).targets_rad
 
     def _declare_publishers(self, z: zenoh.Session) -> None:
         for name, key in (

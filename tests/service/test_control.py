@@ -357,3 +357,17 @@ def test_opening_without_tracking_checks_is_not_halted_by_a_lagging_finger() -> 
     loop.set_target(LO + 0.5 * (HI - LO))  # checked again from the next motion on
     run(loop, clock, 200)
     assert EventKind.TRACKING_ERROR in [e.kind for e in events]
+
+
+def test_a_resumed_grip_is_held_from_the_first_command() -> None:
+    """A daemon restarted while the hand grips: the loop's first command is the grip's, not
+    the measured positions (which would relax the press until grip control took over)."""
+    clock = FakeClock()
+    q = LO + 0.5 * (HI - LO)
+    hand = FakeHand(clock, q)
+    loop = ControlLoop(hand, SETTINGS, LO, HI, clock_ns=clock)
+    press = q.copy()
+    press[3] += 0.3
+    loop.begin(hand.state(), hold_at=press)
+    loop.tick()
+    assert np.allclose(hand.commands[0], press)

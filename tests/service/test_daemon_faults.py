@@ -35,6 +35,17 @@ def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunningDaemon]:
         yield d
 
 
+@pytest.fixture(autouse=True)
+def idle_again(daemon: RunningDaemon) -> Iterator[None]:
+    """Whatever a test leaves, the next starts idle with the scene as it began."""
+    yield
+    c = daemon.client
+    if daemon.proc.poll() is not None:
+        return
+    c.command("stop")  # acknowledges a fault, ends a grasp in progress
+    release(c, f"cleanup-{time.monotonic_ns()}")  # open, and the scene put back
+
+
 def _targets_since(client, n: int) -> np.ndarray:
     return np.array([[s["targets_rad"][j] for j in CLOSING] for s in client.states[n:]])
 

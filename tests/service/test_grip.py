@@ -115,3 +115,38 @@ def test_misuse_is_refused() -> None:
         g.close(Q_GRASP, USED, float("nan"))
     with pytest.raises(ValueError, match="unknown"):
         g.close(Q_GRASP, ("wrist",), FORCE)
+
+
+def test_resume_holds_the_touching_fingers_where_they_are_and_moves_no_other() -> None:
+    q = LO + np.array([0.1, 0.8, 0.2, 0.5, 0.5, 0.4, 0.1]) * (HI - LO)
+    g = GripController(GRIP, LO, HI)
+    held = g.resume(state(q, contact=(6, 5, 4, 0.0, 0.0)), FORCE)
+    assert held == ("thumb", "index", "middle")
+    out = g.update(state(q, contact=(6, 5, 4, 0.0, 0.0)))
+    assert out.holding
+    for f in FINGERS:
+        j = CLOSING_JOINT[f]
+        expect = min(q[j] + GRIP.press_rad, HI[j]) if f in held else q[j]
+        assert out.targets_rad[j] == pytest.approx(expect)  # pressing on, never opening
+    # The joints that are no finger's closing joint stay exactly where they are measured.
+    others = [i for i in range(7) if i not in CLOSING_JOINT.values()]
+    assert np.allclose(out.targets_rad[others], q[others])
+    assert np.all(out.targets_rad >= q - 1e-12)
+
+
+def test_tighten_raises_every_holding_finger_within_the_strongest_level() -> None:
+    g = closing()
+    touch = (3.0, 3.0, 3.0, 3.0, 0.0)
+    g.update(state(Q_GRASP, contact=touch))
+    top = max(GRIP.levels_n.values())
+    before = g.update(state(Q_GRASP, contact=touch))
+    for _ in range(20):
+        lines = g.tighten()
+    assert len(lines) == len(USED)
+    after = g.update(state(Q_GRASP, contact=touch))
+    for f in USED:
+        k, j = FINGERS.index(f), CLOSING_JOINT[f]
+        assert after.force_n[k] == pytest.approx(top)
+        assert after.targets_rad[j] >= before.targets_rad[j]
+        assert after.targets_rad[j] <= HI[j]
+    assert after.force_n[FINGERS.index("pinky")] == before.force_n[FINGERS.index("pinky")]
