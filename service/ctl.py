@@ -27,10 +27,10 @@ from typing import Any
 
 import zenoh
 
+from service.api import API_VERSION
 from service.cli_common import EXIT_CONFIG, EXIT_UNREACHABLE, add_config_args, dispatch, settings_of
 from service.zenoh_io import UnreachableError, session
 
-API_VERSION = 1
 EXIT_FAILED = 1  # the daemon refused, or a waited-for command ended in failure
 EXIT_WAIT_TIMEOUT = 4  # --wait saw no terminal event in time
 EXIT_INTERRUPTED = 130  # Ctrl-C

@@ -100,6 +100,12 @@ def run(
         if loaded is None:
             s = client.command("status")
             loaded = _summary(s)
+        sim = client.next_sim_status()
+        notes.append(
+            f"simulator: real-time factor {sim['realtime_factor']:.2f} since its start, "
+            f"{sim['dropped_s']:.1f} s of lag dropped in {sim['wall_time_s']:.0f} s (it runs at "
+            "a lower CPU priority than the daemon, daemon.sim_nice)"
+        )
         telemetry = client.telemetry[-1] if client.telemetry else {}
         stages = telemetry.get("stages", {})
         notes.append(

@@ -171,7 +171,9 @@ def test_quantisation_error_is_at_most_half_a_unit(depth: np.ndarray, scale: flo
     back = (quantise_depth(depth, scale).astype(np.float64) * scale).astype(np.float32)
     # Half a unit (a depth on a tie rounds either way, and depth * factor itself carries a
     # float64 rounding, hence the relative 1e-9), plus the one float32 rounding of the result.
-    tolerance = scale / 2 * (1 + 1e-9) + np.spacing(np.abs(back))
+    # (The float32 spacing is widened first: float32 + a Python float stays float32 in numpy 2,
+    # which rounded the tolerance of an exact tie, 0.5 units, below it.)
+    tolerance = scale / 2 * (1 + 1e-9) + np.spacing(np.abs(back)).astype(np.float64)
     assert np.all(np.abs(back.astype(np.float64) - depth) <= tolerance)
 
 

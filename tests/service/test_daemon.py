@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import subprocess
 import time
 from pathlib import Path
 
@@ -278,6 +279,32 @@ def test_sighup_applies_live_settings_and_rejects_a_bad_file(sim_daemon) -> None
         n = len(client.events)
         os.kill(pid, signal.SIGHUP)
         client.wait_event(lambda e: e["event"] == "reloaded", 30, n)
+
+
+# --- graspctl --------------------------------------------------------------------------------
+
+
+def _graspctl(graspctl_bin: Path, endpoint: str, *args: str) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("GRASPD_")}
+    return subprocess.run(
+        [str(graspctl_bin), "--endpoint", endpoint, "--timeout", "10", *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+        check=False,
+    )
+
+
+def test_graspctl_talks_to_the_daemon(sim_daemon, graspctl_bin: Path) -> None:
+    out = _graspctl(graspctl_bin, sim_daemon.endpoint, "status", "--json")
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["mode"] == "idle"
+    out = _graspctl(graspctl_bin, sim_daemon.endpoint, "preshape", "wrist_roll=0.1")
+    assert out.returncode == 1 and "unknown_joint" in out.stderr
+    out = _graspctl(graspctl_bin, sim_daemon.endpoint, "watch", "--json", "--count", "3")
+    assert out.returncode == 0, out.stderr
+    assert len(out.stdout.splitlines()) == 3
 
 
 # --- a grasp ------------------------------------------------------------------------------------
