@@ -274,6 +274,9 @@ class GripSettings:
     fault_force_scale: float = field(metadata=bounds(gt=0.0, le=1.0))
     press_rad: float = field(metadata=bounds(gt=0.0, le=1.5))
     slip_ticks: int = field(metadata=bounds(ge=1, le=1000))
+    missed_tolerance_rad: float = field(metadata=bounds(gt=0.0, le=0.5))
+    close_timeout_updates: int = field(metadata=bounds(ge=1, le=100000))
+    min_fingers: int = field(metadata=bounds(ge=2, le=5))
 
     def check(self) -> Problems:
         if not self.levels_n:

@@ -202,10 +202,13 @@ class SimServer:
         }
 
     def _frame(self):
+        # The frame is stamped when it is taken: the world as it is when rendering starts
+        # (a render takes 30-70 ms, during which nothing else happens here), on this
+        # machine's monotonic clock, which the daemon's processes share.
+        stamp = time.monotonic_ns()
         frame = render(self.world, self.camera).frame
-        # On the wire a frame carries the monotonic clock of the process that received it.
         frame = type(frame)(
-            time.monotonic_ns(),
+            stamp,
             frame.color,
             frame.depth_m,
             frame.intrinsics,

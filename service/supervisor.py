@@ -273,8 +273,11 @@ class Supervisor:
         return [Action("hold"), *self._replan(now_ns, f"the wrist stopped: {detail}")]
 
     def on_grip(self, out: GripOutput, now_ns: int) -> list[Action]:
-        del now_ns
         acts = [self._event("grip", detail=e) for e in out.events]
+        if self.mode == Mode.CLOSING and out.failed:
+            # Closing is over and too few fingers hold: the object is not where the plan
+            # put it. Plan again from here (the grip stays as it is until the new plan moves).
+            return [*acts, Action("hold"), *self._replan(now_ns, f"the grip failed: {out.failed}")]
         if self.mode == Mode.CLOSING and out.holding:
             self.mode = Mode.HOLDING
             # The reference is the first scene seen with the hand closed: the fingers hide

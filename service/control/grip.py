@@ -50,6 +50,7 @@ class Phase(StrEnum):
     IDLE = "idle"  # not part of the grasp: left where it is
     CLOSING = "closing"
     HOLDING = "holding"
+    MISSED = "missed"  # closed to its target and felt nothing: it stays there
 
 
 @dataclass
@@ -65,7 +66,8 @@ class GripOutput:
     targets_rad: np.ndarray  # (7,) ACTUATED_JOINTS order
     force_n: np.ndarray  # (5,) FINGERS order
     events: tuple[str, ...] = ()
-    holding: bool = False  # every finger of the grasp is holding
+    holding: bool = False  # closing is over and the grip holds (the thumb, min_fingers in all)
+    failed: str = ""  # closing is over and the grip does not hold: why
 
 
 @dataclass
@@ -78,6 +80,7 @@ class GripController:
     _fingers: dict[str, _Finger] = field(default_factory=lambda: {f: _Finger() for f in FINGERS})
     _targets: np.ndarray | None = None
     _max_force: float = 0.0
+    _updates: int = 0  # since close()
 
     def close(self, q_grasp: np.ndarray, fingers: tuple[str, ...], force_n: float) -> None:
         """Start closing `fingers` toward their planned touch in q_grasp (7,), pressing with
@@ -91,6 +94,7 @@ class GripController:
         self._targets = np.clip(
             np.array(q_grasp, dtype=np.float64), self.joint_lower, self.joint_upper
         )
+        self._updates = 0
         for f in FINGERS:
             g = self._fingers[f] = _Finger()
             if f in fingers:
@@ -111,6 +115,7 @@ class GripController:
         self._targets = np.clip(
             np.array(state.positions_rad, dtype=np.float64), self.joint_lower, self.joint_upper
         )
+        self._updates = 0
         held = []
         for i, f in enumerate(FINGERS):
             g = self._fingers[f] = _Finger()
@@ -150,6 +155,7 @@ class GripController:
             raise RuntimeError("close() first: there is no grasp to control")
         thr = self.settings.contact_threshold_n
         events: list[str] = []
+        self._updates += 1
         for i, f in enumerate(FINGERS):
             g = self._fingers[f]
             c = float(state.contact_n[i])
@@ -161,6 +167,12 @@ class GripController:
                     float(state.positions_rad[j]) + self.settings.press_rad, self.joint_upper[j]
                 )
                 events.append(f"{f}: contact {c:.1f} N")
+            elif g.phase == Phase.CLOSING and (
+                abs(float(state.positions_rad[j]) - self._targets[j])
+                <= self.settings.missed_tolerance_rad
+            ):
+                g.phase = Phase.MISSED  # it closed all the way to its target: nothing there
+                events.append(f"{f}: no contact at the end of its closing")
             elif g.phase == Phase.HOLDING:
                 g.quiet = g.quiet + 1 if c < 0.5 * thr else 0
                 if g.quiet == self.settings.slip_ticks:
@@ -193,6 +205,22 @@ class GripController:
                 for g in self._fingers.values()
             ]
         )
-        used = [g for g in self._fingers.values() if g.phase != Phase.IDLE]
-        holding = bool(used) and all(g.phase == Phase.HOLDING for g in used)
-        return GripOutput(self._targets.copy(), force, tuple(events), holding)
+        holding, failed = self._verdict()
+        return GripOutput(self._targets.copy(), force, tuple(events), holding, failed)
+
+    def _verdict(self) -> tuple[bool, str]:
+        """Whether closing is over, and if so whether the grip holds (else why not)."""
+        phases = {f: g.phase for f, g in self._fingers.items()}
+        closing = [f for f, p in phases.items() if p == Phase.CLOSING]
+        timed_out = self._updates >= self.settings.close_timeout_updates
+        if closing and not timed_out:
+            return False, ""
+        held = [f for f, p in phases.items() if p == Phase.HOLDING]
+        if "thumb" in held and len(held) >= self.settings.min_fingers:
+            return True, ""
+        if not any(p != Phase.IDLE for p in phases.values()):
+            return False, ""
+        why = f"contact on {', '.join(held) or 'no finger'} only"
+        if closing:
+            why += f"; {', '.join(closing)} still closing after {self._updates} updates"
+        return False, why

@@ -6,7 +6,7 @@ joint targets to the hand.
 Safety, per tick (each a `ControlEvent` for the supervisor, once per onset):
 - no new hand state for `stale_state_ms` (the hand or its link is gone; judged on the loop's
   clock, as the hand stamps its states on its own): hold; when states come again from a hand
-  that is not where it was commanded (a new device), hold it where it is measured;
+  that is not where it was last seen (a new device), hold it where it is measured;
 - a joint fault reported by the hand: hold;
 - tracking error: a joint whose finger has no contact (`grip.contact_threshold_n`) more than
   `tracking_error_max_rad` (plus its commanded speed times `tracking_lag_s`, the lag of a servo
@@ -148,6 +148,7 @@ class ControlLoop:
         self._ticks = 0
         self._last_stamp: int | None = None
         self._last_change_ns = 0
+        self._last_positions = np.zeros(len(ACTUATED_JOINTS))  # measured when last seen
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.stats = TimingStats()
@@ -215,6 +216,7 @@ class ControlLoop:
             self._tracker.reset(np.clip(state.positions_rad, self._lower, self._upper))
         self.last_state = state
         self._last_stamp, self._last_change_ns = state.stamp_ns, self._clock_ns()
+        self._last_positions = np.array(state.positions_rad, dtype=np.float64)
         self._emit(EventKind.STARTED, f"holding the measured state (tracker: {status.name})")
 
     def tick(self) -> TrackerStatus:
@@ -236,11 +238,13 @@ class ControlLoop:
         if state.stamp_ns != self._last_stamp:
             came_back = EventKind.STALE_STATE in self._active
             self._last_stamp, self._last_change_ns = state.stamp_ns, now
-            away = np.abs(state.positions_rad - self._tracker.q) > self._track_max
-            if came_back and np.any(away):
-                # The hand is back but not where it was commanded: a new device (a restarted
+            jumped = np.abs(state.positions_rad - self._last_positions) > self._track_max
+            self._last_positions = np.array(state.positions_rad, dtype=np.float64)
+            if came_back and np.any(jumped):
+                # The hand is back but not where it was last seen: a new device (a restarted
                 # simulator, a re-initialised hand). Its old targets mean nothing now; hold it
-                # where it is rather than drive it there.
+                # where it is rather than drive it there. (A hand that merely lagged its
+                # command before the stall is back where it was: in place.)
                 self.begin(state)
                 self._emit(EventKind.STATE_BACK, "rebased: the hand came back elsewhere")
             elif came_back:

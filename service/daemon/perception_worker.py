@@ -33,27 +33,30 @@ from drivers import wire
 from drivers.interfaces import DeviceError
 
 
-class _Poses:
-    """The wrist's recent poses, to look up where the hand was when a frame was taken."""
+class _Recent:
+    """A device's recent messages by their arrival on this process's monotonic clock (the
+    frames' clock too), to look up what the hand and the wrist were doing when a frame was
+    taken. The hand's own stamps are on the hand's clock and cannot be compared."""
 
-    def __init__(self, size: int = 64) -> None:
+    def __init__(self, decode, size: int = 64) -> None:
+        self._decode = decode
         self._lock = threading.Lock()
-        self._ring: deque[tuple[int, np.ndarray]] = deque(maxlen=size)
+        self._ring: deque[tuple[int, object]] = deque(maxlen=size)
 
     def add(self, data: bytes) -> None:
         try:
-            stamp, pose = wire.decode_pose(data)
+            value = self._decode(data)
         except wire.WireError:
             return
         with self._lock:
-            self._ring.append((stamp, pose))
+            self._ring.append((time.monotonic_ns(), value))
 
-    def at(self, stamp_ns: int, max_gap_ns: int = 50_000_000) -> np.ndarray | None:
+    def at(self, stamp_ns: int, max_gap_ns: int = 50_000_000):
         with self._lock:
             if not self._ring:
                 return None
-            stamp, pose = min(self._ring, key=lambda sp: abs(sp[0] - stamp_ns))
-        return pose if abs(stamp - stamp_ns) <= max_gap_ns else None
+            stamp, value = min(self._ring, key=lambda sv: abs(sv[0] - stamp_ns))
+        return value if abs(stamp - stamp_ns) <= max_gap_ns else None
 
 
 def _meta(scene, frame, seed, world_T_hand, perceive_ms: float) -> dict:
@@ -78,7 +81,7 @@ def _meta(scene, frame, seed, world_T_hand, perceive_ms: float) -> dict:
 def perception_main(conn: Connection, settings: GraspdSettings) -> None:
     from perception.pipeline import perceive
     from service.perceive_cli import hand_model
-    from service.remote_devices import Latest, RemoteCamera
+    from service.remote_devices import RemoteCamera
     from service.zenoh_io import session
 
     os.nice(settings.daemon.perception_nice)
@@ -90,9 +93,12 @@ def perception_main(conn: Connection, settings: GraspdSettings) -> None:
     frames = 0
     with session(zs.client_config(zs.listen, int(settings.daemon.start_timeout_s * 1000))) as z:
         camera = RemoteCamera(z, keys, beat_s)
-        joints = Latest(z, keys.hand_state, wire.decode_hand_state)
-        poses = _Poses()
-        wrist_sub = z.declare_subscriber(keys.wrist_pose, lambda s: poses.add(s.payload.to_bytes()))
+        states = _Recent(wire.decode_hand_state)
+        poses = _Recent(lambda data: wire.decode_pose(data)[1])
+        subs = [
+            z.declare_subscriber(keys.hand_state, lambda s: states.add(s.payload.to_bytes())),
+            z.declare_subscriber(keys.wrist_pose, lambda s: poses.add(s.payload.to_bytes())),
+        ]
         try:
             conn.send(("ready", os.getpid()))
             while True:
@@ -111,13 +117,14 @@ def perception_main(conn: Connection, settings: GraspdSettings) -> None:
                     conn.send(("heartbeat", {"frames": frames, "camera": str(exc)}))
                     continue
                 frames += 1
+                state = states.at(frame.stamp_ns)
+                if state is None:
+                    # Without the fingers' pose at the frame's time they cannot be masked out
+                    # of the depth, and would be taken for the object: skip the frame.
+                    conn.send(("heartbeat", {"frames": frames, "camera": "no hand state"}))
+                    continue
                 try:
-                    state, _ = joints.get()
-                    hand = (
-                        None
-                        if state is None
-                        else model.hand_shape(model.clamp(np.asarray(state.positions_rad)))
-                    )
+                    hand = model.hand_shape(model.clamp(np.asarray(state.positions_rad)))
                     t0 = time.perf_counter()
                     scene = perceive(frame, settings.for_perception(), hand, seed).scene
                     ms = (time.perf_counter() - t0) * 1e3
@@ -129,6 +136,6 @@ def perception_main(conn: Connection, settings: GraspdSettings) -> None:
                     text = "".join(traceback.format_exception_only(type(exc), exc)).strip()
                     conn.send(("error", f"perception failed on a frame: {text}"))
         finally:
-            wrist_sub.undeclare()
-            joints.close()
+            for sub in subs:
+                sub.undeclare()
             camera.close()

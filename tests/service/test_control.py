@@ -371,3 +371,22 @@ def test_a_resumed_grip_is_held_from_the_first_command() -> None:
     loop.begin(hand.state(), hold_at=press)
     loop.tick()
     assert np.allclose(hand.commands[0], press)
+
+
+def test_a_hand_lagging_its_command_that_stalls_comes_back_in_place() -> None:
+    """Far from its command (pressing on an object) is not "elsewhere": only a jump from
+    where the hand was last seen means a new device."""
+    loop, hand, clock, events = make()
+    press = LO + 0.8 * (HI - LO)
+    j = ACTUATED_JOINTS.index("index_mcp_pitch")
+    hand.blocked = {j: float(LO[j] + 0.3 * (HI[j] - LO[j]))}  # the object stops the finger
+    hand.contact[1] = 5.0
+    loop.set_target(press)
+    run(loop, clock, 3000)
+    hand.frozen_at = clock()
+    run(loop, clock, int(SETTINGS.control.stale_state_ms) + 20)
+    hand.frozen_at = None
+    run(loop, clock, 100)
+    (back,) = [e for e in events if e.kind == EventKind.STATE_BACK]
+    assert back.detail == "in place"
+    assert np.allclose(loop.commanded, press, atol=1e-9)  # still pressing

@@ -150,3 +150,29 @@ def test_tighten_raises_every_holding_finger_within_the_strongest_level() -> Non
         assert after.targets_rad[j] >= before.targets_rad[j]
         assert after.targets_rad[j] <= HI[j]
     assert after.force_n[FINGERS.index("pinky")] == before.force_n[FINGERS.index("pinky")]
+
+
+def test_a_finger_that_closes_to_its_target_without_contact_missed() -> None:
+    g = closing()
+    touch = np.array([3.0, 3.0, 3.0, 0.0, 0.0])  # the ring finger finds nothing
+    q = Q_GRASP.copy()
+    out = g.update(state(q, contact=touch))
+    assert not out.holding and not out.failed  # the ring is still on its way
+    q[CLOSING_JOINT["ring"]] = out.targets_rad[CLOSING_JOINT["ring"]]  # it got there
+    out = g.update(state(q, contact=touch))
+    assert g.phase("ring") == Phase.MISSED and any("ring: no contact" in e for e in out.events)
+    assert out.holding and not out.failed  # the thumb and two fingers hold
+
+
+def test_too_few_fingers_or_a_closing_that_never_ends_fails() -> None:
+    g = closing()
+    touch = np.array([0.0, 3.0, 0.0, 0.0, 0.0])  # only the index
+    for _ in range(GRIP.close_timeout_updates):
+        out = g.update(state(Q_GRASP - 0.3, contact=touch))
+    assert not out.holding and "index" in out.failed and "still closing" in out.failed
+    g = closing()
+    q = Q_GRASP.copy()
+    for f in USED:
+        q[CLOSING_JOINT[f]] = min(Q_GRASP[CLOSING_JOINT[f]] + GRIP.press_rad, HI[CLOSING_JOINT[f]])
+    out = g.update(state(q, contact=(0, 0, 0, 0, 0)))  # everything closed on air
+    assert not out.holding and out.failed == "contact on no finger only"

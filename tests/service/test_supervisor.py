@@ -310,3 +310,16 @@ def test_a_stall_of_the_hand_state_recovers_in_place_but_a_new_device_waits() ->
     assert s.mode == Mode.FAULT and kinds(acts) == ["event"]
     s.on_command(command("stop"), 12 * MS)
     assert s.mode == Mode.IDLE
+
+
+def test_a_failed_grip_plans_again_and_never_opens() -> None:
+    s = sup()
+    data = to_planning(s)
+    s.on_plan(data["attempt"], plan(), 2 * MS)
+    s.on_control(event(EventKind.TARGET_REACHED), 3 * MS)
+    assert s.mode == Mode.CLOSING
+    out = GripOutput(np.zeros(7), np.zeros(5), (), False, "contact on index only")
+    acts = s.on_grip(out, 4 * MS)
+    assert kinds(acts)[0] == "hold" and "open" not in kinds(acts)
+    assert s.mode == Mode.PERCEIVING  # the next scene decides the new plan
+    assert "plan" in kinds(s.on_scene(scene(), 5 * MS))
