@@ -251,6 +251,7 @@ class Budgets:
 class ControlSettings:
     rate_hz: float = field(metadata=bounds(gt=0.0, le=1000.0))
     spin_us: float = field(metadata=bounds(ge=0.0, le=5000.0))
+    switch_interval_us: float = field(metadata=bounds(ge=10.0, le=5000.0))
     sched_fifo: bool
     fifo_priority: int = field(metadata=bounds(ge=1, le=99))
     hand_command_rate_hz: float = field(metadata=bounds(gt=0.0, le=1000.0))

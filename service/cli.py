@@ -150,8 +150,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
                 "bench": "control",
                 "daemon": bool(args.daemon),
                 "rows": [{"case": n, **s.as_dict()} for n, s in rows_c],
-                "latency_ms": [
-                    {k: v / 1e3 if k.endswith("_us") else v for k, v in r.as_dict().items()}
+                "latency": [
+                    {
+                        (k[:-3] + "_ms" if k.endswith("_us") else k): (
+                            v / 1e3 if k.endswith("_us") else v
+                        )
+                        for k, v in r.as_dict().items()
+                    }
                     for r in latency
                 ],
                 "notes": notes,

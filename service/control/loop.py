@@ -53,9 +53,6 @@ from drivers.types import HandState
 from planning.trajectory import OnlineTracker, TrackerStatus
 from service.control.timing import PeriodicTimer, TimingStats
 
-# The GIL switch interval while the loop runs: a stray Python thread would otherwise delay a
-# tick by up to the default 5 ms (the field notes).
-SWITCH_INTERVAL_S = 2e-4
 
 
 class EventKind(StrEnum):
@@ -125,6 +122,7 @@ class ControlLoop:
         self._hand = hand
         self._period_s = 1.0 / c.rate_hz
         self._spin_s = c.spin_us * 1e-6
+        self._switch_s = c.switch_interval_us * 1e-6
         self._decimation = max(1, round(c.rate_hz / c.hand_command_rate_hz))
         self._stale_ns = int(c.stale_state_ms * 1e6)
         self._track_max = c.tracking_error_max_rad
@@ -387,7 +385,9 @@ class ControlLoop:
                 time.sleep(0.01)
         hold_at = None if resume is None else resume(state)
         self.begin(state, None if hold_at is None else np.asarray(hold_at, dtype=np.float64))
-        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        # The GIL switch interval: another Python thread holding the GIL delays a tick by up to
+        # this (the default, 5 ms, would cost whole periods; the field notes).
+        sys.setswitchinterval(self._switch_s)
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="graspd-control", daemon=True)
         self._thread.start()
