@@ -467,8 +467,9 @@ class DaemonSettings:
     wrist_reached_rad: float = field(metadata=bounds(gt=0.0, le=1.0))
     wrist_waypoint_timeout_s: float = field(metadata=bounds(gt=0.0, le=600.0))
     resume_min_contacts: int = field(metadata=bounds(ge=1, le=5))
-    perception_nice: int = field(metadata=bounds(ge=0, le=19))
-    sim_nice: int = field(metadata=bounds(ge=0, le=19))
+    nice: int = field(metadata=bounds(ge=-20, le=19))
+    perception_nice: int = field(metadata=bounds(ge=-20, le=19))
+    sim_nice: int = field(metadata=bounds(ge=-20, le=19))
     sim_objects: tuple[str, ...]
     sim_camera: str
 

@@ -58,6 +58,8 @@ class Mode(StrEnum):
 
 
 MOVING = frozenset({Mode.PERCEIVING, Mode.PLANNING, Mode.APPROACHING, Mode.CLOSING})
+# Plan failures that say nothing about the scene: it is planned on again, not waited past.
+_SCENE_NOT_TO_BLAME = frozenset({"planning_timeout", "planner_lost", "plan_error"})
 # The grip controller is in charge of the fingers in these modes (in a fault it only keeps
 # the force limits: the control loop refuses new targets until the fault is acknowledged).
 GRIPPING = frozenset({Mode.CLOSING, Mode.HOLDING})
@@ -238,7 +240,9 @@ class Supervisor:
                 self._event("out_of_reach", cid=cid, offset_m=offset, reason=result.reason),
                 Action("seed", None),
             ]
-        return self._replan(now_ns, f"{result.code}: {result.reason}")
+        # Out of time or out of a planner, the scene itself was fine: plan it again at once.
+        again = result.code in _SCENE_NOT_TO_BLAME
+        return self._replan(now_ns, f"{result.code}: {result.reason}", same_scene=again)
 
     def on_control(self, event: ControlEvent, now_ns: int) -> list[Action]:
         """An event of the control loop."""
@@ -369,7 +373,7 @@ class Supervisor:
         }
         return [Action("plan", data), self._event("planning", why=why, relaxation=relaxation)]
 
-    def _replan(self, now_ns: int, why: str) -> list[Action]:
+    def _replan(self, now_ns: int, why: str, same_scene: bool = False) -> list[Action]:
         self._replans += 1
         self._wrist_pending = False
         if self._replans > self.settings.max_replans:
@@ -377,6 +381,8 @@ class Supervisor:
             self._reset(Mode.IDLE)
             gave_up = self._event("gave_up", cid=cid, reason=why)
             return [Action("hold"), gave_up, Action("seed", None)]
+        if same_scene:
+            self._planned_stamp = None  # the scene may be planned on again
         if self._usable(self._scene, now_ns):
             return self._start_plan(now_ns, why)
         # The latest scene was planned on already (or is stale): the next one decides.

@@ -54,7 +54,6 @@ from planning.trajectory import OnlineTracker, TrackerStatus
 from service.control.timing import PeriodicTimer, TimingStats
 
 
-
 class EventKind(StrEnum):
     STARTED = "started"
     TARGET_REACHED = "target_reached"

@@ -164,6 +164,9 @@ class Daemon:
 
     async def _start(self) -> None:
         s = self.settings
+        # Before any thread or child exists: they inherit it (Linux nice is per thread).
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, 0, s.daemon.nice)
         systemd.status("starting: zenoh")
         try:
             self._z = zenoh.open(zenoh.Config.from_json5(_json(s.zenoh.session_config())))

@@ -18,6 +18,7 @@ From the daemon: ("seed", (u, v) or None), ("stop",). EOF on the pipe also stops
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pickle
 import threading
@@ -84,7 +85,8 @@ def perception_main(conn: Connection, settings: GraspdSettings) -> None:
     from service.remote_devices import RemoteCamera
     from service.zenoh_io import session
 
-    os.nice(settings.daemon.perception_nice)
+    with contextlib.suppress(OSError):
+        os.setpriority(os.PRIO_PROCESS, 0, settings.daemon.perception_nice)
     zs = settings.zenoh
     keys = wire.DeviceKeys(zs.key_prefix)
     beat_s = settings.daemon.worker_heartbeat_s

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from config import load_settings
-from planning.grasp_types import NoFeasibleGrasp, OutOfReach
+from planning.grasp_types import NoFeasibleGrasp, OutOfReach, PlanningTimeout
 from service.api import ApiError, limits_from, parse_command
 from service.control.grip import GripOutput
 from service.control.loop import ControlEvent, EventKind
@@ -323,3 +323,13 @@ def test_a_failed_grip_plans_again_and_never_opens() -> None:
     assert kinds(acts)[0] == "hold" and "open" not in kinds(acts)
     assert s.mode == Mode.PERCEIVING  # the next scene decides the new plan
     assert "plan" in kinds(s.on_scene(scene(), 5 * MS))
+
+
+def test_a_plan_out_of_time_is_planned_again_at_once_on_the_same_scene() -> None:
+    s = sup()
+    data = to_planning(s)
+    late = PlanningTimeout("out of time", {"total": 90.0}, stage="fingers")
+    acts = s.on_plan(data["attempt"], late, 2 * MS)
+    (p,) = [a for a in acts if a.kind == "plan"]
+    assert p.data["attempt"] == data["attempt"] + 1 and p.data["relaxation"] == 1
+    assert p.data["scene"] is data["scene"]
