@@ -16,35 +16,61 @@ from drivers.types import HandState, RGBDFrame
 
 
 class Latest:
-    """The newest decoded sample of a subscription, with a way to wait for a newer one."""
+    """The newest sample of a subscription, decoded when it is asked for, with a way to wait
+    for a newer one.
+
+    Decoding happens in the reader's thread, not in zenoh's callback: in the daemon the reader
+    is the control loop, and a callback decoding 100 hand states a second would take the GIL
+    from it at random moments (62 us each); storing the bytes takes a few microseconds. A
+    sample that does not decode is counted in `bad` and skipped: the last good one stays."""
 
     def __init__(self, session: zenoh.Session, key: str, decode) -> None:
+        self._decode = decode
         self._cond = threading.Condition()
-        self._value = None
-        self._count = 0
+        self._raw: bytes | None = None
+        self._received = 0  # samples received
+        self._looked = 0  # the received count last decoded (or found bad)
+        self._value = None  # decoded from the newest good sample
+        self._count = 0  # good samples so far, as of the last decode
         self.bad = 0
 
         def on_sample(sample: zenoh.Sample) -> None:
-            try:
-                value = decode(sample.payload.to_bytes())
-            except wire.WireError:
-                self.bad += 1
-                return
+            raw = sample.payload.to_bytes()
             with self._cond:
-                self._value, self._count = value, self._count + 1
+                self._raw, self._received = raw, self._received + 1
                 self._cond.notify_all()
 
         self._sub = session.declare_subscriber(key, on_sample)
 
+    def _refresh(self) -> None:
+        """Decode the newest sample if it is new (the lock held)."""
+        if self._looked == self._received:
+            return
+        self._looked = self._received
+        try:
+            value = self._decode(self._raw)
+        except wire.WireError:
+            self.bad += 1
+            return
+        self._value, self._count = value, self._count + 1
+
     def get(self):
         with self._cond:
+            self._refresh()
             return self._value, self._count
 
     def wait_newer(self, count: int, timeout_s: float):
+        deadline = time.monotonic() + timeout_s
         with self._cond:
-            if not self._cond.wait_for(lambda: self._count > count, timeout_s):
-                return None, count
-            return self._value, self._count
+            while True:
+                self._refresh()
+                if self._count > count:
+                    return self._value, self._count
+                left = deadline - time.monotonic()
+                if left <= 0 or not self._cond.wait_for(
+                    lambda: self._received > self._looked, left
+                ):
+                    return None, count
 
     def close(self) -> None:
         self._sub.undeclare()
