@@ -86,6 +86,14 @@ class Daemon:
                 "no hardware driver exists yet: the O7 over CAN and the real cameras come in a "
                 "later issue; run with --sim (simulated hardware) or --sim external"
             )
+        if settings.zenoh.allow_remote:
+            # The design's rule: remote access only with TLS and access control, so that a
+            # client without rights cannot command the hand. graspd does not set those up
+            # yet, so it does not listen beyond the loopback at all.
+            raise StartError(
+                "zenoh.allow_remote = true: remote access needs TLS with access control, which "
+                "graspd does not configure yet; keep zenoh.listen on the loopback"
+            )
         self.settings = settings
         self._sim_mode = sim
         self._config_path = config_path

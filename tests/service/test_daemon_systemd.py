@@ -1,12 +1,15 @@
-"""The daemon under a stand-in for systemd's notify socket: STATUS= lines while it starts,
+"""The daemon's start: under a stand-in for systemd's notify socket, STATUS= lines while it starts,
 READY=1 only once the hand, the camera (a perceived frame), the planning pool and the API are
 up (a status query answers ready), WATCHDOG=1 while the control loop runs, STOPPING=1 on
-SIGTERM, and a clean exit."""
+SIGTERM, and a clean exit; and the starts it refuses (remote access it cannot secure, no
+hardware driver)."""
 
 from __future__ import annotations
 
+import os
 import signal
 import socket
+import subprocess
 import time
 from pathlib import Path
 
@@ -62,3 +65,33 @@ def test_notify_ready_watchdog_status_stopping(tmp_path: Path) -> None:
                 client.close()
             stop_daemon(proc)
             sock.close()
+
+
+def test_the_daemon_refuses_remote_access_it_cannot_secure(graspd_bin: Path) -> None:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("GRASPD_")}
+    out = subprocess.run(
+        [
+            str(graspd_bin),
+            "run",
+            "--sim",
+            "--set",
+            'zenoh.listen="tcp/192.168.1.5:7447"',
+            "--set",
+            "zenoh.allow_remote=true",
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+        check=False,
+    )
+    assert out.returncode == 2, out.stderr
+    assert "TLS with access control" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_without_sim_the_daemon_says_no_hardware_driver_exists(graspd_bin: Path) -> None:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("GRASPD_")}
+    out = subprocess.run(
+        [str(graspd_bin), "run"], capture_output=True, text=True, env=env, timeout=120, check=False
+    )
+    assert out.returncode == 2 and "no hardware driver exists yet" in out.stderr
