@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -218,14 +217,9 @@ def start_daemon(
 
 def stop_daemon(proc: subprocess.Popen, timeout_s: float = 60.0) -> int:
     """SIGTERM and wait; SIGKILL if it does not stop in time. Its exit code."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return int(proc.returncode)
+    from service.sim_process import stop_process
+
+    return stop_process(proc, timeout_s)
 
 
 def wait_ready(client: DaemonClient, proc: subprocess.Popen, timeout_s: float) -> dict[str, Any]:

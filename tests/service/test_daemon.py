@@ -23,18 +23,10 @@ from config.o7 import ACTUATED_JOINTS, FINGERS
 from drivers.o7_units import PositionMap
 from service.api import VERBS
 from tests.service.conftest import grasp_and_hold, release, wait_reached
+from tests.service.test_api import CODES as API_CODES
 
 SETTINGS = load_settings(env={})
-CODES = {
-    "unknown_verb",
-    "too_large",
-    "bad_json",
-    "bad_version",
-    "bad_field",
-    "out_of_range",
-    "unknown_joint",
-    "wrong_state",
-}
+CODES = API_CODES | {"wrong_state"}
 
 
 # --- bad commands ------------------------------------------------------------------------
