@@ -447,6 +447,7 @@ class SupervisorSettings:
     plan_late_ms: float = field(metadata=bounds(gt=0.0, le=60000.0))
     slip_bound_m: float = field(metadata=bounds(gt=0.0, le=0.5))
     slip_frames: int = field(metadata=bounds(ge=1, le=100))
+    give_up_after_ms: float = field(metadata=bounds(gt=0.0, le=600000.0))
 
 
 @dataclass(frozen=True)

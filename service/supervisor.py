@@ -71,9 +71,10 @@ class Action:
     - "plan" (data: scene, wrist, seed_pixel, relaxation, attempt),
     - "follow" (data: waypoints (k, 7), tag, guard_contact; the control loop's faults are
       acknowledged first: the supervisor has decided to go on),
-    - "wrist" (poses (k, 4, 4) in the hand frame at plan time, from identity),
+    - "wrist" ({"poses": (k, 4, 4) in the hand frame at plan time, from identity, "attempt"}),
     - "grip" (q_grasp, fingers, force_n), "tighten" (a finger or None for all),
-    - "hold", "open", "preshape" (`service.api.PreshapeArgs`), "acknowledge" (the faults),
+    - "hold" (the fingers and the wrist), "stop_wrist", "open", "preshape"
+      (`service.api.PreshapeArgs`), "acknowledge" (the faults),
     - "seed" (the seed pixel perception must use, or None),
     - "event" (a dict to publish)."""
 
@@ -118,6 +119,7 @@ class Supervisor:
     _grip_centre: np.ndarray | None = None  # holding: where the object was in the hand
     _slipping: int = 0  # frames in a row with the object away from _grip_centre
     _fault_from: Mode = Mode.IDLE  # the mode a fault interrupted
+    _waiting_since: int | None = None  # perceiving, or planning without a planner, since
 
     # --- commands ----------------------------------------------------------------------------
 
@@ -132,13 +134,19 @@ class Supervisor:
             was, interrupted = self.mode, self._interrupted(cmd.id, "release")
             self._reset(Mode.RELEASING)
             self.command_id = cmd.id
-            acts = [Action("acknowledge"), Action("open", self.open_q), Action("seed", None)]
+            acts = [Action("stop_wrist"), Action("acknowledge"), Action("open", self.open_q)]
+            acts.append(Action("seed", None))
             release = self._event("release", was=was.value)
             return {"mode": self.mode.value}, [*acts, *interrupted, release]
         if cmd.verb == "stop":
             # Halt, hold where it is. Holding stays holding; a fault is acknowledged.
             was, grasp_id = self.mode, self.command_id
-            self.mode = Mode.HOLDING if self.mode == Mode.HOLDING else Mode.IDLE
+            # A fault that interrupted holding leaves the hand holding: acknowledged, it is
+            # holding again (and a new grasp stays refused until `release`).
+            held = self.mode == Mode.HOLDING or (
+                self.mode == Mode.FAULT and self._fault_from == Mode.HOLDING
+            )
+            self.mode = Mode.HOLDING if held else Mode.IDLE
             self.fault = ""
             self._plan = None
             self._wrist_pending = False
@@ -249,10 +257,8 @@ class Supervisor:
         if event.kind == EventKind.TARGET_REACHED:
             if self.mode == Mode.APPROACHING and self._plan is not None:
                 if self._wrist_pending:
-                    return [
-                        Action("wrist", np.asarray(self._plan.wrist_path)),
-                        self._event("moving the wrist"),
-                    ]
+                    path = {"poses": np.asarray(self._plan.wrist_path), "attempt": self._attempt}
+                    return [Action("wrist", path), self._event("moving the wrist")]
                 return self._close()
             if self.mode == Mode.RELEASING:
                 cid = self.command_id
@@ -263,13 +269,20 @@ class Supervisor:
             return self._state_back(event, now_ns)
         if event.kind in EXECUTION_HALTS and self.mode in (Mode.APPROACHING, Mode.CLOSING):
             return self._replan(now_ns, f"execution halted: {event.kind}: {event.detail}")
+        if event.kind == EventKind.COMMAND_REFUSED and self.mode in (
+            Mode.APPROACHING,
+            Mode.CLOSING,
+        ):
+            # The plan's motion cannot be run as it is: the approach stopped short.
+            return [Action("hold"), *self._replan(now_ns, f"a motion was refused: {event.detail}")]
         if event.is_fault and self.mode != Mode.FAULT:
             return self._to_fault(f"{event.kind}: {event.detail}")
         return []
 
-    def on_wrist(self, reached: bool, detail: str, now_ns: int) -> list[Action]:
-        """The wrist finished its path (reached) or could not (refused, lost, off its path)."""
-        if self.mode != Mode.APPROACHING or not self._wrist_pending:
+    def on_wrist(self, reached: bool, detail: str, now_ns: int, attempt: int) -> list[Action]:
+        """The wrist finished its path for plan `attempt` (reached) or could not (refused,
+        lost, off its path). A late answer for an attempt since replaced is ignored."""
+        if self.mode != Mode.APPROACHING or not self._wrist_pending or attempt != self._attempt:
             return []
         self._wrist_pending = False
         if reached:
@@ -296,16 +309,33 @@ class Supervisor:
         self._grip_centre = None
         return [self._event("holding", resumed=True, fingers=list(fingers))]
 
-    def on_device(self, device: str, up: bool, detail: str, now_ns: int) -> list[Action]:
-        """A device (the hand's link, the simulator) was lost or came back."""
+    def on_device(
+        self, device: str, up: bool, detail: str, now_ns: int, world_lost: bool = False
+    ) -> list[Action]:
+        """A device (the hand's link, the simulator) was lost or came back. `world_lost`:
+        what the hand held is gone with it (a simulator's world), so acknowledging the fault
+        leaves the hand idle, not holding."""
         del now_ns
         if not up:
-            return self._to_fault(f"{device} lost: {detail}")
+            acts = self._to_fault(f"{device} lost: {detail}")
+            if world_lost:
+                self._fault_from = Mode.IDLE
+            return acts
         return [self._event("device_back", device=device, detail=detail)]
 
     def on_tick(self, now_ns: int, planner_up: bool = True) -> list[Action]:
         """The watchdog: a plan later than plan_late_ms is replaced. The plan's clock runs
-        only while a planner has it (`planner_up`): a restarting planner is not late."""
+        only while a planner has it (`planner_up`): a restarting planner is not late. A grasp
+        that has waited `give_up_after_ms` for a usable scene or for a planner gives up."""
+        waiting = self.mode == Mode.PERCEIVING or (self.mode == Mode.PLANNING and not planner_up)
+        if not waiting:
+            self._waiting_since = None
+        elif self._waiting_since is None:
+            self._waiting_since = now_ns
+        elif now_ns - self._waiting_since > self.settings.give_up_after_ms * 1e6:
+            self._waiting_since = None
+            what = "a usable scene" if self.mode == Mode.PERCEIVING else "a planner"
+            return self._give_up(f"no {what} within {self.settings.give_up_after_ms:.0f} ms")
         if self.mode != Mode.PLANNING:
             return []
         if not planner_up:
@@ -333,11 +363,16 @@ class Supervisor:
         link or the machine), the interrupted mode resumes: idle and holding stay so, a motion
         is planned again, a release goes on. Back elsewhere (a new device), the fault stays
         for the person to acknowledge."""
-        if self.mode != Mode.FAULT or not self.fault.startswith(str(EventKind.STALE_STATE)):
+        if self.mode != Mode.FAULT:
             return []
         if not event.detail.startswith("in place"):
+            # A new device: whatever the old one held, this one does not (a restarted
+            # simulator's world is new). Acknowledged, it is idle.
             self.fault = f"{self.fault}; {event.detail}"
+            self._fault_from = Mode.IDLE
             return [self._event("device_back", detail=event.detail)]
+        if not self.fault.startswith(str(EventKind.STALE_STATE)):
+            return []  # back in place, but the fault is another one: it stays
         was, self.fault = self._fault_from, ""
         back = self._event("recovered", detail="the hand's state is back in place", was=was.value)
         if was in (Mode.IDLE, Mode.HOLDING):
@@ -374,13 +409,14 @@ class Supervisor:
         return [Action("plan", data), self._event("planning", why=why, relaxation=relaxation)]
 
     def _replan(self, now_ns: int, why: str, same_scene: bool = False) -> list[Action]:
+        acts = [Action("stop_wrist")] if self._wrist_pending else []
+        return [*acts, *self._plan_again(now_ns, why, same_scene)]
+
+    def _plan_again(self, now_ns: int, why: str, same_scene: bool) -> list[Action]:
         self._replans += 1
         self._wrist_pending = False
         if self._replans > self.settings.max_replans:
-            cid = self.command_id
-            self._reset(Mode.IDLE)
-            gave_up = self._event("gave_up", cid=cid, reason=why)
-            return [Action("hold"), gave_up, Action("seed", None)]
+            return self._give_up(why)
         if same_scene:
             self._planned_stamp = None  # the scene may be planned on again
         if self._usable(self._scene, now_ns):
@@ -389,6 +425,19 @@ class Supervisor:
         self.mode = Mode.PERCEIVING
         self._plan = None
         return [self._event("replanning on the next scene", why=why)]
+
+    def _give_up(self, why: str) -> list[Action]:
+        """End the grasp where the hand is (it holds), and say why."""
+        cid = self.command_id
+        self._reset(Mode.IDLE)
+        gave_up = self._event("gave_up", cid=cid, reason=why)
+        return [Action("hold"), gave_up, Action("seed", None)]
+
+    def on_action_failed(self, kind: str, detail: str) -> list[Action]:
+        """The daemon could not carry out an action: a fault (it holds), with the grasp's id."""
+        if self.mode == Mode.FAULT:
+            return []
+        return self._to_fault(f"the daemon could not {kind}: {detail}")
 
     def _moved(self, scene: Any) -> bool:
         """The object's centre now against where it was in the scene the plan was made on:

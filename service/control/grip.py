@@ -81,6 +81,7 @@ class GripController:
     _targets: np.ndarray | None = None
     _max_force: float = 0.0
     _updates: int = 0  # since close()
+    _resumed: bool = False  # taken over by resume(), not started by close()
 
     def close(self, q_grasp: np.ndarray, fingers: tuple[str, ...], force_n: float) -> None:
         """Start closing `fingers` toward their planned touch in q_grasp (7,), pressing with
@@ -95,6 +96,7 @@ class GripController:
             np.array(q_grasp, dtype=np.float64), self.joint_lower, self.joint_upper
         )
         self._updates = 0
+        self._resumed = False
         for f in FINGERS:
             g = self._fingers[f] = _Finger()
             if f in fingers:
@@ -116,6 +118,7 @@ class GripController:
             np.array(state.positions_rad, dtype=np.float64), self.joint_lower, self.joint_upper
         )
         self._updates = 0
+        self._resumed = True
         held = []
         for i, f in enumerate(FINGERS):
             g = self._fingers[f] = _Finger()
@@ -219,7 +222,9 @@ class GripController:
         if "thumb" in held and len(held) >= self.settings.min_fingers:
             return True, ""
         if not any(p != Phase.IDLE for p in phases.values()):
-            return False, ""
+            if self._resumed:
+                return False, ""  # a resumed grip with nothing in contact: nothing to close
+            return False, "the grasp names no finger"
         why = f"contact on {', '.join(held) or 'no finger'} only"
         if closing:
             why += f"; {', '.join(closing)} still closing after {self._updates} updates"

@@ -140,6 +140,7 @@ class ControlLoop:
         self._active: set[EventKind] = set()  # faults currently on (reported once per onset)
         self._moving = False
         self._guard = False  # contact on any finger halts the current motion
+        self._touching_at_start = np.zeros(len(FINGERS), dtype=bool)
         self._track = True  # the current motion is checked for tracking error
         self._tag: str | None = None  # reported with the first command of the motion
         self._ticks = 0
@@ -259,7 +260,11 @@ class ControlLoop:
         status = self._tracker.step()
         self._check_tracking(state)
         if self._guard and self._moving:
-            touching = np.flatnonzero(state.contact_n >= self._contact_n)
+            # Fingers already touching when the motion began (a replan from a grip) are not
+            # news; any other finger's contact is.
+            touching = np.flatnonzero(
+                (state.contact_n >= self._contact_n) & ~self._touching_at_start
+            )
             if len(touching):
                 names = ", ".join(FINGERS[i] for i in touching)
                 self._fault(EventKind.UNEXPECTED_CONTACT, f"contact on {names} before the grasp")
@@ -303,14 +308,19 @@ class ControlLoop:
             elif kind == "follow":
                 self._waypoints = deque(value)  # type: ignore[arg-type]
                 self._guard, self._tag, self._track = guard, tag, track
+                if self.last_state is not None:
+                    self._touching_at_start = self.last_state.contact_n >= self._contact_n
                 if self._waypoints:
                     self._accept(self._waypoints.popleft())
 
     def _accept(self, q: np.ndarray) -> None:
         status = self._tracker.set_target(q)
         if status.is_error:
+            # The motion ends here, unfinished: no TARGET_REACHED for it (the supervisor hears
+            # COMMAND_REFUSED instead); the tracker keeps its previous, valid target.
             self._waypoints.clear()
             self._tag = None
+            self._moving = False
             why = f" ({self._tracker.invalid_reason})" if status.name == "INVALID_INPUT" else ""
             self._emit(
                 EventKind.COMMAND_REFUSED, f"target refused by the tracker: {status.name}{why}"

@@ -41,13 +41,15 @@ class Child:
     ) -> None:
         self.name = name
         self._target = target
-        self._args = args
+        self.args = args  # what the next start() passes (the daemon updates it on SIGHUP)
         self._on_message = on_message
         self._on_exit = on_exit
         self._proc: BaseProcess | None = None
         self._conn: Connection | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._outbox: queue.SimpleQueue | None = None
+        self._lock = threading.Lock()  # _detach runs on the loop and on a stopping thread
+        self._reading = False
         self.last_heard_ns = 0
         self.started_ns = 0
         self.starts = 0
@@ -66,7 +68,7 @@ class Child:
         parent, child = _SPAWN.Pipe(duplex=True)
         # Not daemonic: the planning process starts its own pool workers.
         proc = _SPAWN.Process(
-            target=self._target, args=(child, *self._args), name=f"graspd-{self.name}"
+            target=self._target, args=(child, *self.args), name=f"graspd-{self.name}"
         )
         proc.start()
         child.close()
@@ -74,6 +76,7 @@ class Child:
         self.started_ns = self.last_heard_ns = time.monotonic_ns()
         self.starts += 1
         self._loop.add_reader(parent.fileno(), self._readable)
+        self._reading = True
         self._outbox = queue.SimpleQueue()
         threading.Thread(
             target=_drain, args=(self._outbox, parent), name=f"graspd-{self.name}-tx", daemon=True
@@ -99,17 +102,29 @@ class Child:
             self._detach()
             self._on_exit(self._exit_text())
 
+    def stop_reading(self) -> None:
+        """Stop watching the pipe (on the asyncio loop's thread only)."""
+        with self._lock:
+            conn, reading, self._reading = self._conn, self._reading, False
+        if reading and conn is not None and self._loop is not None:
+            with contextlib.suppress(Exception):
+                self._loop.remove_reader(conn.fileno())
+
     def _detach(self) -> None:
-        if self._outbox is not None:
-            self._outbox.put(None)  # ends the sender thread
-            self._outbox = None
-        if self._conn is not None:
-            if self._loop is not None:
-                with contextlib.suppress(Exception):
-                    self._loop.remove_reader(self._conn.fileno())
+        """Let go of the pipe, once, from whichever thread gets here first."""
+        in_loop = self._loop is not None and _running_loop() is self._loop
+        if in_loop:
+            self.stop_reading()
+        with self._lock:
+            outbox, self._outbox = self._outbox, None
+            conn, self._conn = self._conn, None
+            reading = self._reading
+        if outbox is not None:
+            outbox.put(None)  # ends the sender thread
+        if conn is not None and not reading:
+            # (Off the loop the reader must have been removed first: see `stop`.)
             with contextlib.suppress(OSError):
-                self._conn.close()
-            self._conn = None
+                conn.close()
 
     def _exit_text(self) -> str:
         proc = self._proc
@@ -132,7 +147,7 @@ class Child:
             return "not started"
         if proc.is_alive():
             proc.terminate()
-            proc.join(timeout_s)
+            proc.join(min(timeout_s, 0.5))
             if proc.is_alive():
                 proc.kill()
                 proc.join(timeout_s)
@@ -142,12 +157,14 @@ class Child:
         self._proc = None
         return text
 
-    def stop(self, timeout_s: float) -> str:
-        """Ask it to stop ("stop" message), wait, then kill it if it has not."""
+    async def stop(self, timeout_s: float) -> str:
+        """Ask it to stop ("stop" message), wait (off the loop), then kill it if it has not."""
         proc = self._proc
-        if proc is not None and proc.is_alive() and self.send(("stop",)):
-            proc.join(timeout_s)
-        return self.kill(timeout_s)
+        asked = proc is not None and proc.is_alive() and self.send(("stop",))
+        self.stop_reading()  # its EOF is expected now: no exit report
+        if asked:
+            await asyncio.to_thread(proc.join, timeout_s)  # type: ignore[union-attr]
+        return await asyncio.to_thread(self.kill, timeout_s)
 
     def silent_s(self, now_ns: int | None = None) -> float:
         return ((now_ns or time.monotonic_ns()) - self.last_heard_ns) / 1e9
@@ -158,5 +175,12 @@ def _drain(outbox: queue.SimpleQueue, conn: Connection) -> None:
     while (message := outbox.get()) is not None:
         try:
             conn.send(message)
-        except (OSError, ValueError):
-            return  # the child is gone; the reader side reports it
+        except Exception:  # closed under it (OSError, or TypeError on a closed handle)
+            return  # the child is gone or let go of; the reader side reports it
+
+
+def _running_loop() -> asyncio.AbstractEventLoop | None:
+    try:
+        return asyncio.get_running_loop()
+    except RuntimeError:
+        return None

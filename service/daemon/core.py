@@ -68,6 +68,10 @@ class StartError(RuntimeError):
     """The daemon could not bring its parts up; the message says which and why."""
 
 
+class _StoppedWhileStartingError(Exception):
+    """SIGTERM came while starting."""
+
+
 def _now() -> int:
     return time.monotonic_ns()
 
@@ -164,6 +168,8 @@ class Daemon:
         except StartError as exc:
             self._log(f"could not start: {exc}")
             return 1
+        except _StoppedWhileStartingError:
+            return 0
         finally:
             await self._shutdown()
 
@@ -234,6 +240,8 @@ class Daemon:
     async def _first_state(self, timeout_s: float):
         deadline = time.monotonic() + timeout_s
         while True:
+            if self._stop.is_set():
+                raise _StoppedWhileStartingError
             try:
                 return self._hand.state()  # type: ignore[union-attr]
             except Exception:
@@ -292,11 +300,17 @@ class Daemon:
         timeout = self.settings.daemon.stop_timeout_s
         for child in (self._planner, self._perception):
             if child is not None:
-                await asyncio.to_thread(child.stop, timeout)
+                try:
+                    await child.stop(timeout)
+                except Exception as exc:  # the others must still be stopped
+                    self._log(f"stopping the {child.name}: {type(exc).__name__}: {exc}")
         if self._sim is not None:
             from service.sim_process import stop_process
 
-            await asyncio.to_thread(stop_process, self._sim, timeout)
+            try:
+                await asyncio.to_thread(stop_process, self._sim, timeout)
+            except Exception as exc:
+                self._log(f"stopping the simulator: {type(exc).__name__}: {exc}")
         for device in (self._hand, self._wrist):
             if device is not None:
                 with contextlib.suppress(Exception):
@@ -339,7 +353,10 @@ class Daemon:
         if self._sim_down_since is None:
             self._sim_down_since = now
             self._restarts["simulator"] += 1
-            self._do(self.supervisor.on_device("simulator", False, f"exit code {code}", _now()))
+            lost = self.supervisor.on_device(
+                "simulator", False, f"exit code {code}", _now(), world_lost=True
+            )
+            self._do(lost)
         if now - self._sim_down_since >= self.settings.daemon.restart_backoff_s:
             self._log(f"the simulator exited (code {code}); restarting it")
             self._spawn_sim()
@@ -470,9 +487,11 @@ class Daemon:
             int(data["relaxation"]),
             int(data["attempt"]),
         )
-        if self._outstanding is not None:
+        late_ns = self.settings.supervisor.plan_late_ms * 1e6
+        if self._outstanding is not None and _now() - self._outstanding[1] > late_ns:
             # The planner still works on an attempt the watchdog gave up on: it is late, and a
-            # planning process serves one request at a time. Replace it.
+            # planning process serves one request at a time. Replace it. (An attempt dropped
+            # by `stop` a moment ago is not late: the new request queues behind it.)
             self._worker_lost("planner", f"plan {self._outstanding[0]} was late")
         self._send_plan(message)
 
@@ -498,7 +517,14 @@ class Daemon:
             _answer(query, error_reply(cid, "shutting_down", "the daemon is stopping"))
 
     def _command(self, query: zenoh.Query, verb: str, payload: bytes, arrived: int) -> None:
-        _answer(query, self.handle_command(verb, payload, arrived))
+        try:
+            reply = self.handle_command(verb, payload, arrived)
+        except Exception as exc:  # a bug must still answer, and hold
+            self._log(f"command {verb} failed: {type(exc).__name__}: {exc}")
+            cid = id_of_payload(payload, self.settings.api.max_id_chars)
+            reply = error_reply(cid, "internal", f"the daemon failed on it: {exc}")
+            self._do([Action("hold")])
+        _answer(query, reply)
 
     def handle_command(self, verb: str, payload: bytes, arrived: int | None = None) -> bytes:
         """Validate, answer and act on one command (on the asyncio loop); the reply's bytes."""
@@ -508,7 +534,10 @@ class Daemon:
             cmd = parse_command(verb, payload, self._limits)
         except ApiError as exc:
             return error_reply(id_of_payload(payload, api.max_id_chars), exc.code, exc.message)
-        cached = self._replies.get(cmd.id)
+        # Keyed by verb and id: an id reused for another verb (a `stop` after a `grasp`)
+        # must not be answered from the cache instead of being carried out.
+        key = f"{cmd.verb}/{cmd.id}"
+        cached = self._replies.get(key)
         if cached is not None:
             return cached
         try:
@@ -527,7 +556,7 @@ class Daemon:
             self._requests[cmd.id] = arrived
             while len(self._requests) > api.id_cache:
                 self._requests.popitem(last=False)
-        self._replies.put(cmd.id, reply)
+        self._replies.put(key, reply)
         self._do(actions)
         return reply
 
@@ -567,6 +596,9 @@ class Daemon:
                 self._log(f"action {action.kind} failed: {type(exc).__name__}: {exc}")
                 with contextlib.suppress(Exception):
                     self.control.hold()  # type: ignore[union-attr]
+                if action.kind not in ("event", "hold", "stop_wrist"):
+                    detail = f"{action.kind}: {type(exc).__name__}: {exc}"
+                    self._do(self.supervisor.on_action_failed(action.kind, detail))
                 self._event(
                     {
                         "event": "action_failed",
@@ -592,7 +624,10 @@ class Daemon:
             loop.follow(data["waypoints"], tag=data["tag"], guard_contact=data["guard"])  # type: ignore[union-attr]
         elif kind == "wrist":
             self._stop_wrist(command=False)
-            self._wrist_task = asyncio.create_task(self._run_wrist(np.asarray(data)))
+            path, attempt = np.asarray(data["poses"]), int(data["attempt"])
+            self._wrist_task = asyncio.create_task(self._run_wrist(path, attempt))
+        elif kind == "stop_wrist":
+            self._stop_wrist(command=True)
         elif kind == "grip":
             q_grasp, fingers, force_n = data
             self._grip.close(q_grasp, fingers, force_n)
@@ -619,23 +654,29 @@ class Daemon:
 
     # --- the wrist ---------------------------------------------------------------------------
 
-    async def _run_wrist(self, path: np.ndarray) -> None:
+    async def _run_wrist(self, path: np.ndarray, attempt: int) -> None:
+        try:
+            reached, why = await self._follow_wrist(path)
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:
+            reached, why = False, f"{type(exc).__name__}: {exc}"
+        self._do(self.supervisor.on_wrist(reached, why, _now(), attempt))
+
+    async def _follow_wrist(self, path: np.ndarray) -> tuple[bool, str]:
         wrist, d = self._wrist, self.settings.daemon
         start = None if wrist is None else wrist.pose()
         if start is None or not wrist.commandable:  # type: ignore[union-attr]
-            self._do(self.supervisor.on_wrist(False, "no wrist pose to start from", _now()))
-            return
+            return False, "no wrist pose to start from"
         for k, pose in enumerate(path[1:], start=1):
             target = start @ pose
             wrist.command_pose(target)  # type: ignore[union-attr]
             deadline = time.monotonic() + d.wrist_waypoint_timeout_s
             while not _reached(wrist.pose(), target, d.wrist_reached_m, d.wrist_reached_rad):  # type: ignore[union-attr]
                 if time.monotonic() > deadline:
-                    why = f"waypoint {k} of {len(path) - 1} not reached in time"
-                    self._do(self.supervisor.on_wrist(False, why, _now()))
-                    return
+                    return False, f"waypoint {k} of {len(path) - 1} not reached in time"
                 await asyncio.sleep(0.01)
-        self._do(self.supervisor.on_wrist(True, "", _now()))
+        return True, ""
 
     def _stop_wrist(self, command: bool) -> None:
         task, self._wrist_task = self._wrist_task, None
@@ -688,24 +729,34 @@ class Daemon:
     async def _grip_task(self) -> None:
         while True:
             await asyncio.sleep(1.0 / self.settings.daemon.grip_rate_hz)
-            if not self._grip_on or self.control is None:
-                continue
-            mode = self.supervisor.mode
-            if mode not in GRIPPING and mode != Mode.FAULT:
-                self._grip_on = False
-                continue
-            state = self.control.last_state
-            if state is None:
-                continue
-            out = self._grip.update(state)
-            force = [round(float(f), 3) for f in out.force_n]
-            if force != self._force_sent:
-                with contextlib.suppress(Exception):
-                    self._hand.set_force_limits(force)  # type: ignore[union-attr]
-                    self._force_sent = force
-            if mode in GRIPPING:
-                self.control.set_target(out.targets_rad)
-            self._do(self.supervisor.on_grip(out, _now()))
+            try:
+                self._grip_step()
+            except Exception as exc:  # the grip task must outlive a bad update
+                self._log(f"grip: {type(exc).__name__}: {exc}")
+                self._do(self.supervisor.on_action_failed("grip", f"{type(exc).__name__}: {exc}"))
+
+    def _grip_step(self) -> None:
+        if not self._grip_on or self.control is None:
+            return
+        mode = self.supervisor.mode
+        if mode not in GRIPPING and mode != Mode.FAULT:
+            self._grip_on = False
+            return
+        state = self.control.last_state
+        if state is None:
+            return
+        out = self._grip.update(state)
+        force = [round(float(f), 3) for f in out.force_n]
+        if force != self._force_sent:
+            with contextlib.suppress(Exception):
+                self._hand.set_force_limits(force)  # type: ignore[union-attr]
+                self._force_sent = force
+        if mode in GRIPPING:
+            # Pressing fingers sit press_rad past their contact by design: a contact
+            # signal dipping for a tick must not read as a tracking error (grip control
+            # has its own verdicts: slip, missed, failed).
+            self.control.set_target(out.targets_rad, check_tracking=False)
+        self._do(self.supervisor.on_grip(out, _now()))
 
     async def _watchdog_task(self) -> None:
         while True:
@@ -793,6 +844,9 @@ class Daemon:
         self._limits = limits_from(self.settings, self._lo, self._hi)
         if ("planning" in live or "budgets" in live) and self._planner is not None:
             self._planner.send(("settings", self.settings))
+        for child in (self._planner, self._perception):
+            if child is not None:
+                child.args = (self.settings,)  # a restart gets the live settings
         self._event(
             {
                 "event": "reloaded",

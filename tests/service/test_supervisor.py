@@ -220,7 +220,10 @@ def test_a_planned_wrist_moves_after_the_preshape_then_the_hand_closes() -> None
     assert follow["guard"] and "wrist" not in kinds(acts)
     acts = s.on_control(event(EventKind.TARGET_REACHED), 3 * MS)
     assert "wrist" in kinds(acts) and "grip" not in kinds(acts)
-    assert "grip" in kinds(s.on_wrist(True, "", 4 * MS)) and s.mode == Mode.CLOSING
+    (wrist,) = [a.data for a in acts if a.kind == "wrist"]
+    assert s.on_wrist(True, "", 4 * MS, wrist["attempt"] - 1) == []  # an older attempt's
+    assert "grip" in kinds(s.on_wrist(True, "", 4 * MS, wrist["attempt"]))
+    assert s.mode == Mode.CLOSING
 
 
 def test_a_wrist_that_stops_replans() -> None:
@@ -229,8 +232,9 @@ def test_a_wrist_that_stops_replans() -> None:
     _, acts = s.on_command(command("grasp", wrist="planned"), MS)
     (p,) = [a for a in acts if a.kind == "plan"]
     s.on_plan(p.data["attempt"], plan("planned"), 2 * MS)
-    s.on_control(event(EventKind.TARGET_REACHED), 3 * MS)
-    acts = s.on_wrist(False, "waypoint 2 not reached", 4 * MS)
+    acts = s.on_control(event(EventKind.TARGET_REACHED), 3 * MS)
+    (wrist,) = [a.data for a in acts if a.kind == "wrist"]
+    acts = s.on_wrist(False, "waypoint 2 not reached", 4 * MS, wrist["attempt"])
     assert kinds(acts)[0] == "hold" and s.mode == Mode.PERCEIVING
 
 
@@ -333,3 +337,59 @@ def test_a_plan_out_of_time_is_planned_again_at_once_on_the_same_scene() -> None
     (p,) = [a for a in acts if a.kind == "plan"]
     assert p.data["attempt"] == data["attempt"] + 1 and p.data["relaxation"] == 1
     assert p.data["scene"] is data["scene"]
+
+
+def test_stop_after_a_fault_while_holding_keeps_holding_and_refuses_a_new_grasp() -> None:
+    s = sup()
+    to_holding(s)
+    s.on_control(event(EventKind.HAND_FAULT, "index: OVER_CURRENT"), 10 * MS)
+    _, acts = s.on_command(command("stop"), 11 * MS)
+    assert s.mode == Mode.HOLDING and "open" not in kinds(acts)
+    with pytest.raises(ApiError) as err:
+        s.on_command(command("grasp"), 12 * MS)
+    assert err.value.code == "wrong_state"
+
+
+def test_release_and_replans_stop_the_wrist() -> None:
+    s = sup()
+    s.on_scene(scene(), 0)
+    _, acts = s.on_command(command("grasp", wrist="planned"), MS)
+    (p,) = [a for a in acts if a.kind == "plan"]
+    s.on_plan(p.data["attempt"], plan("planned"), 2 * MS)
+    s.on_control(event(EventKind.TARGET_REACHED), 3 * MS)  # the wrist now moves
+    acts = s.on_control(event(EventKind.TRACKING_ERROR, "joint 1"), 4 * MS)
+    assert "stop_wrist" in kinds(acts)
+    _, acts = s.on_command(command("release"), 5 * MS)
+    assert kinds(acts)[0] == "stop_wrist" and "open" in kinds(acts)
+
+
+def test_a_refused_motion_replans_and_a_long_wait_gives_up() -> None:
+    s = sup()
+    data = to_planning(s)
+    s.on_plan(data["attempt"], plan(), 2 * MS)
+    acts = s.on_control(event(EventKind.COMMAND_REFUSED, "POSITION_LIMITS"), 3 * MS)
+    assert kinds(acts)[0] == "hold" and s.mode == Mode.PERCEIVING
+    assert s.on_tick(4 * MS) == []
+    acts = s.on_tick(4 * MS + int(SUP.give_up_after_ms * MS) + MS)
+    (gave_up,) = [a.data for a in acts if a.kind == "event"]
+    assert gave_up["event"] == "gave_up" and gave_up["id"] == "g1" and s.mode == Mode.IDLE
+    assert "usable scene" in gave_up["reason"] and "open" not in kinds(acts)
+
+
+def test_an_action_the_daemon_could_not_carry_out_is_a_fault_with_the_grasp_id() -> None:
+    s = sup()
+    to_planning(s)
+    acts = s.on_action_failed("grip", "ValueError: bad")
+    (e,) = [a.data for a in acts if a.kind == "event"]
+    assert s.mode == Mode.FAULT and e["id"] == "g1" and "hold" in kinds(acts)
+
+
+def test_a_lost_world_leaves_the_hand_idle_once_acknowledged() -> None:
+    s = sup()
+    to_holding(s)
+    s.on_control(event(EventKind.STALE_STATE, "no new hand state for 201 ms"), 10 * MS)
+    s.on_device("simulator", False, "exit code -9", 11 * MS, world_lost=True)
+    s.on_control(event(EventKind.STATE_BACK, "in place"), 12 * MS)  # not the old fault: stays
+    assert s.mode == Mode.FAULT
+    s.on_command(command("stop"), 13 * MS)
+    assert s.mode == Mode.IDLE
