@@ -120,6 +120,7 @@ class Supervisor:
     _slipping: int = 0  # frames in a row with the object away from _grip_centre
     _fault_from: Mode = Mode.IDLE  # the mode a fault interrupted
     _waiting_since: int | None = None  # perceiving, or planning without a planner, since
+    _release_ids: list[str] = field(default_factory=list)  # the releases the opening serves
 
     # --- commands ----------------------------------------------------------------------------
 
@@ -132,8 +133,11 @@ class Supervisor:
             return self._grasp(cmd, now_ns)
         if cmd.verb == "release":
             was, interrupted = self.mode, self._interrupted(cmd.id, "release")
+            # Every release waiting on the opening hears "released" with its own id.
+            waiting = self._release_ids if was == Mode.RELEASING else []
             self._reset(Mode.RELEASING)
             self.command_id = cmd.id
+            self._release_ids = [*waiting, cmd.id]
             acts = [Action("stop_wrist"), Action("acknowledge"), Action("open", self.open_q)]
             acts.append(Action("seed", None))
             release = self._event("release", was=was.value)
@@ -261,9 +265,9 @@ class Supervisor:
                     return [Action("wrist", path), self._event("moving the wrist")]
                 return self._close()
             if self.mode == Mode.RELEASING:
-                cid = self.command_id
+                ids, self._release_ids = self._release_ids or [self.command_id], []
                 self._reset(Mode.IDLE)
-                return [self._event("released", cid=cid)]
+                return [self._event("released", cid=cid) for cid in ids]
             return []
         if event.kind == EventKind.STATE_BACK:
             return self._state_back(event, now_ns)

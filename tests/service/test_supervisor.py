@@ -393,3 +393,16 @@ def test_a_lost_world_leaves_the_hand_idle_once_acknowledged() -> None:
     assert s.mode == Mode.FAULT
     s.on_command(command("stop"), 13 * MS)
     assert s.mode == Mode.IDLE
+
+
+def test_two_releases_of_one_opening_both_hear_released() -> None:
+    s = sup()
+    to_holding(s)
+    s.on_command(command("release", id="r1"), 10 * MS)
+    s.on_command(command("release", id="r2"), 11 * MS)
+    acts = s.on_control(event(EventKind.TARGET_REACHED), 12 * MS)
+    assert [(a.data["event"], a.data["id"]) for a in acts] == [
+        ("released", "r1"),
+        ("released", "r2"),
+    ]
+    assert s.mode == Mode.IDLE
