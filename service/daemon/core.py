@@ -22,6 +22,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import json
 import os
 import pickle
 import signal
@@ -53,7 +54,14 @@ from service.api import (
 from service.control.grip import GripController
 from service.control.loop import ControlEvent, ControlLoop, EventKind
 from service.daemon.children import Child
-from service.daemon.messages import SceneRef, dumps, event_message, percentiles, state_message
+from service.daemon.messages import (
+    SceneRef,
+    clean,
+    dumps,
+    event_message,
+    percentiles,
+    state_message,
+)
 from service.daemon.perception_worker import perception_main
 from service.daemon.planning_worker import planning_main
 from service.remote_devices import RemoteHand, RemoteWrist
@@ -173,9 +181,6 @@ class Daemon:
         finally:
             await self._shutdown()
 
-    def request_stop(self) -> None:
-        self._stop.set()
-
     async def _start(self) -> None:
         s = self.settings
         # Before any thread or child exists: they inherit it (Linux nice is per thread).
@@ -183,7 +188,7 @@ class Daemon:
             os.setpriority(os.PRIO_PROCESS, 0, s.daemon.nice)
         systemd.status("starting: zenoh")
         try:
-            self._z = zenoh.open(zenoh.Config.from_json5(_json(s.zenoh.session_config())))
+            self._z = zenoh.open(zenoh.Config.from_json5(json.dumps(s.zenoh.session_config())))
         except zenoh.ZError as exc:
             raise StartError(f"zenoh cannot listen on {s.zenoh.listen}: {exc}") from None
         z = self._z
@@ -552,7 +557,7 @@ class Daemon:
         else:
             if cmd.verb == "status":
                 fields = {**fields, **self.status()}
-            reply = ok_reply(cmd.id, **_clean_fields(fields))
+            reply = ok_reply(cmd.id, **clean(fields))
             self._requests[cmd.id] = arrived
             while len(self._requests) > api.id_cache:
                 self._requests.popitem(last=False)
@@ -884,18 +889,6 @@ class Daemon:
     @staticmethod
     def _log(text: str) -> None:
         print(f"graspd: {text}", file=sys.stderr, flush=True)
-
-
-def _json(conf: dict[str, Any]) -> str:
-    import json
-
-    return json.dumps(conf)
-
-
-def _clean_fields(fields: dict[str, Any]) -> dict[str, Any]:
-    from service.daemon.messages import clean
-
-    return clean(fields)
 
 
 def _answer(query: zenoh.Query, reply: bytes) -> None:
