@@ -201,7 +201,9 @@ def test_a_rigid_base_pose_equals_the_inverse_pose_applied_to_analytic_parts(
     pairs_m, d_m = _pairs_and_distance(moved, OPEN, T)
     pairs_f, d_f = _pairs_and_distance(fixed, OPEN)
     assert pairs_m == pairs_f
-    assert d_m == pytest.approx(d_f, abs=1e-6)
+    # A capsule against a box goes through FCL's GJK, exact to micrometres (2.3 um apart in a
+    # `make test` draw), not to rounding; a pose applied wrongly moves it by centimetres.
+    assert d_m == pytest.approx(d_f, abs=1e-5)
 
 
 def test_the_pose_cache_keys_on_q_and_base(
