@@ -194,15 +194,6 @@ def _object_world(status: dict, world_T_hand: np.ndarray) -> np.ndarray:
     return world_T_hand @ np.asarray(status["objects"][0]["hand_T_obj"])
 
 
-def _move_wrist(client, target: np.ndarray) -> None:
-    """The user's arm moves the hand (the simulator's wrist carrier)."""
-    client.move_wrist(target)
-    client.wait_for(
-        lambda: True if np.linalg.norm(client.wrist_pose()[:3, 3] - target[:3, 3]) < 3e-3 else None,
-        30.0,
-    )
-
-
 def _save_camera_view(client, out_dir: Path) -> None:
     from drivers import wire
 
@@ -244,7 +235,7 @@ def _lift_and_judge(client, settings: GraspdSettings, start: np.ndarray) -> bool
     before = client.next_sim_status()
     lifted = start.copy()
     lifted[2, 3] += _LIFT_M
-    _move_wrist(client, lifted)
+    client.move_wrist_to(lifted)
     up = client.next_sim_status()
     time.sleep(_HOLD_S)
     after = client.next_sim_status()
@@ -305,7 +296,7 @@ def daemon_part(settings: GraspdSettings, out_dir: Path) -> bool:
                 print(f"  result: NOT HELD ({end['event']})")
                 return False
             held = _lift_and_judge(client, settings, start)
-            _move_wrist(client, start)
+            client.move_wrist_to(start)
             n = len(client.events)
             client.command("release", id="demo-release")
             client.wait_event(

@@ -29,15 +29,6 @@ def free_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
-def client_config(endpoint: str, timeout_ms: int = 5000) -> dict[str, Any]:
-    return {
-        "mode": "client",
-        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-        "listen": {"endpoints": []},
-        "connect": {"endpoints": [endpoint], "timeout_ms": timeout_ms},
-    }
-
-
 class DaemonClient:
     """A zenoh client of one daemon. Events, states and telemetry are recorded as they come
     (thread-safe); `wait_event` blocks until one matches."""
@@ -48,10 +39,13 @@ class DaemonClient:
         self.endpoint = endpoint
         self.base = f"{prefix}/{hand}"
         self.keys = wire.DeviceKeys(prefix)
+        from config import load_settings
+
+        conf_dict = load_settings(env={}).zenoh.client_config(endpoint, 5000)
         deadline = time.monotonic() + timeout_s
         while True:
             try:
-                conf = zenoh.Config.from_json5(json.dumps(client_config(endpoint)))
+                conf = zenoh.Config.from_json5(json.dumps(conf_dict))
                 self.z = zenoh.open(conf)
                 break
             except zenoh.ZError:
@@ -169,6 +163,21 @@ class DaemonClient:
     def move_wrist(self, world_T_hand: np.ndarray) -> None:
         """The user's arm (the simulator's wrist carrier) moving the hand."""
         self._wrist_pub.put(wire.encode_pose(np.asarray(world_T_hand), time.monotonic_ns()))
+
+    def move_wrist_to(
+        self, world_T_hand: np.ndarray, timeout_s: float = 30.0, tolerance_m: float = 3e-3
+    ) -> None:
+        """Move the wrist and wait until the simulator reports it there."""
+        target = np.asarray(world_T_hand)
+        self.move_wrist(target)
+        self.wait_for(
+            lambda: (
+                True
+                if np.linalg.norm(self.wrist_pose()[:3, 3] - target[:3, 3]) < tolerance_m
+                else None
+            ),
+            timeout_s,
+        )
 
     def close(self) -> None:
         for sub in self._subs:

@@ -11,7 +11,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from subprocess import Popen
 
-import numpy as np
 import pytest
 
 from service.daemon.client import (
@@ -80,13 +79,6 @@ def running_daemon(
 def sim_daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunningDaemon]:
     with running_daemon(tmp_path_factory.mktemp("daemon")) as d:
         yield d
-
-
-def wait_reached(client: DaemonClient, target: np.ndarray, timeout_s: float = 30.0) -> None:
-    client.wait_for(
-        lambda: True if np.linalg.norm(client.wrist_pose()[:3, 3] - target[:3, 3]) < 3e-3 else None,
-        timeout_s,
-    )
 
 
 def grasp_and_hold(client: DaemonClient, cid: str, **body) -> list[dict]:

@@ -22,7 +22,7 @@ from config import load_settings
 from config.o7 import ACTUATED_JOINTS, FINGERS
 from drivers.o7_units import PositionMap
 from service.api import VERBS
-from tests.service.conftest import grasp_and_hold, release, wait_reached
+from tests.service.conftest import grasp_and_hold, release
 from tests.service.test_api import CODES as API_CODES
 
 SETTINGS = load_settings(env={})
@@ -339,8 +339,7 @@ def test_grasp_the_cylinder_lift_it_hold_it_then_release_opens(sim_daemon) -> No
     before = client.next_sim_status()
     lifted = start.copy()
     lifted[2, 3] += 0.10
-    client.move_wrist(lifted)
-    wait_reached(client, lifted)
+    client.move_wrist_to(lifted)
     up = client.next_sim_status()
     time.sleep(5.0)
     after = client.next_sim_status()
@@ -356,8 +355,7 @@ def test_grasp_the_cylinder_lift_it_hold_it_then_release_opens(sim_daemon) -> No
     touching = [f for f, c in state["contacts"].items() if c >= SETTINGS.grip.contact_threshold_n]
     assert "thumb" in touching and len(touching) >= 3 and state["mode"] == "holding"
     # Down again, then release: the hand opens (the only command that does).
-    client.move_wrist(start)
-    wait_reached(client, start)
+    client.move_wrist_to(start)
     release(client, "e2e-release")
     state = client.wait_for(
         lambda: s if (s := client.latest_state())["mode"] == "idle" else None, 10.0

@@ -14,7 +14,7 @@ import numpy as np
 
 from service.daemon.client import DaemonClient, free_endpoint, start_daemon, stop_daemon, wait_ready
 from service.sim_process import spawn_simulator, stop_process
-from tests.service.conftest import START_S, grasp_and_hold, log_tail, release, wait_reached
+from tests.service.conftest import START_S, grasp_and_hold, log_tail, release
 
 
 def _object_in_hand(status: dict) -> np.ndarray:
@@ -48,8 +48,7 @@ def test_sigterm_and_restart_while_holding_keep_the_grip(tmp_path: Path) -> None
             grasp_and_hold(client, "r-grasp")
             lifted = start.copy()
             lifted[2, 3] += 0.10
-            client.move_wrist(lifted)
-            wait_reached(client, lifted)
+            client.move_wrist_to(lifted)
             before = client.next_sim_status()
             status = client.command("status")
             children = [status["processes"][k] for k in ("perception", "planner")]
@@ -78,8 +77,7 @@ def test_sigterm_and_restart_while_holding_keep_the_grip(tmp_path: Path) -> None
             state = client.latest_state()
             touching = [f for f, c in state["contacts"].items() if c >= 0.3]
             assert "thumb" in touching and len(touching) >= 3
-            client.move_wrist(start)
-            wait_reached(client, start)
+            client.move_wrist_to(start)
             release(client, "r-release", reset=False)
     except Exception:
         for path in logs:
