@@ -289,6 +289,14 @@ def perceive(
     rest_sizes = np.bincount(rest[rest >= 0]) if np.any(rest >= 0) else np.zeros(0, int)
     obstacle_labels = [r for r in np.argsort(-rest_sizes) if rest_sizes[r] >= p.min_object_points]
     clock.lap("region_growing")
+    if not members.any():
+        return _fail(
+            frame,
+            PerceptionFailure.NO_OBJECT,
+            "region growing kept nothing of the seeded cluster",
+            clock,
+            plane,
+        )
     tvox = vox.subset(members)
     if band is not None and len(band):
         # The plane's inlier band hides the object's lowest millimetres: grow the target into
@@ -375,10 +383,14 @@ def _absorb_fragments(
     if not rest.any():
         return members
     labels = segment.components(keys[idx], radius_cells, allowed=rest)
-    labels[~rest] = labels.max() + 1  # the target as one region
+    target = labels.max() + 1
+    labels[~rest] = target  # the target as one region
     merged = segment.absorb_fragments(labels, keys[idx], radius_cells, min_voxels)
+    # The target may itself be the fragment (a small seeded piece of a multi-coloured
+    # object): absorbed into its neighbour, the target is what it joined.
+    joined = np.unique(merged[~rest])
     out = members.copy()
-    out[idx] = merged == labels.max()
+    out[idx] = np.isin(merged, joined if len(joined) else [target])
     return out
 
 

@@ -192,6 +192,32 @@ def test_only_the_table_is_no_object(settings) -> None:
     )
 
 
+@pytest.mark.parametrize("noise", [False, True])
+def test_an_empty_table_seen_from_the_wrist_is_no_object(settings, noise: bool) -> None:
+    """The wrist-adjacent camera sees only 0.2 m of the table: it is the support all the
+    same, not an object (it was taken for one, and detection counted a false positive)."""
+    from sim.world import SimWorld, settle_steps
+
+    with SimWorld(settings, "tiny") as world:
+        world.step(settle_steps(world.dt))
+        assert not world.objects  # truth: nothing on the table
+        shot = snapshot.take(world, "wrist", noise=noise, seed=3)
+    result = run(settings, shot)
+    assert not result.scene.found, result.scene.target.cluster.aabb_hand
+    assert result.scene.failure == PerceptionFailure.NO_OBJECT
+
+
+@pytest.mark.parametrize("camera", ["wrist", "front"])
+def test_the_cylinder_near_the_nominal_centre_is_found_from_hand_cameras(settings, camera) -> None:
+    """A seeded placement (2.6 cm toward the wrist) whose seeded colour region was a small
+    fragment of the cylinder: it crashed perception (an empty target), then was joined to the
+    table. Truth: the rendered mask."""
+    shot = shoot(settings, ("cylinder",), camera, offset_m=(-0.026, -0.0035, 0.0), yaw_rad=2.1)
+    result = run(settings, shot)
+    assert result.scene.found, result.scene.reason
+    assert score(result, shot, shot.truth["objects"][0]["label"]).iou >= 0.9
+
+
 def test_objects_too_small_and_too_large(settings, base_shot) -> None:
     p = settings.for_perception()
     small = replace(p, params=replace(p.params, max_object_extent_m=0.05))
