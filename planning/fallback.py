@@ -144,7 +144,8 @@ def fallback_grasp(
 ) -> FallbackGrasp:
     """The shape-based grasp for `problem` (module docstring). base_job supplies q_start, the
     parameters and the budget; each finger runs the ordinary job against the primitive."""
-    prim = primitive_problem(problem)
+    # No primitive fits (a free-form mesh): the fingers close on the measured points instead.
+    prim = problem if problem.primitive.kind == "none" else primitive_problem(problem)
     precision = object_extent(problem.primitive) <= precision_max_extent_m
     curl = ("index", "middle") if precision else ("index", "middle", "ring", "pinky")
     chosen: dict[str, Candidate | None] = {f: None for f in ("ring", "pinky")}

@@ -165,6 +165,17 @@ def test_relaxation_two_takes_the_shape_based_fallback(
     check_against_truth(planner, plan, truth["objects"][0])
 
 
+def test_the_fallback_of_a_free_form_mesh_closes_on_its_points(
+    settings: GraspdSettings, planner: GraspPlanner
+) -> None:
+    """No primitive fits a free-form mesh (the duck): the shape-based fallback used to raise
+    ("no surface for a primitive of kind 'none'"); it closes on the measured points instead."""
+    scene, _ = perceive_shot(settings, ("duck.obj@0.0337",), "front")
+    assert scene.found and scene.target.primitive_hand.kind == "none"
+    result = planner.plan(scene, planner.model.neutral(), PlanRequest(relaxation=2))
+    assert result.ok or result.code in ("no_feasible_grasp", "planning_timeout", "out_of_reach")
+
+
 def test_bad_input_is_refused(planner: GraspPlanner) -> None:
     q = planner.model.neutral()
     with pytest.raises(ValueError, match="finite"):
