@@ -276,6 +276,7 @@ class GripSettings:
     press_rad: float = field(metadata=bounds(gt=0.0, le=1.5))
     slip_ticks: int = field(metadata=bounds(ge=1, le=1000))
     missed_tolerance_rad: float = field(metadata=bounds(gt=0.0, le=0.5))
+    settled_speed_rad_s: float = field(metadata=bounds(gt=0.0, le=10.0))
     close_timeout_updates: int = field(metadata=bounds(ge=1, le=100000))
     min_fingers: int = field(metadata=bounds(ge=2, le=5))
 
@@ -493,6 +494,37 @@ class ApiSettings:
 
 
 @dataclass(frozen=True)
+class EvalSettings:
+    """The evaluation's trials and their judge (`service.eval`, docs/evaluation.md)."""
+
+    lift_m: float = field(metadata=bounds(gt=0.0, le=0.5))
+    lift_s: float = field(metadata=bounds(gt=0.0, le=10.0))
+    hold_s: float = field(metadata=bounds(ge=0.0, le=60.0))
+    slip_bound_m: float = field(metadata=bounds(gt=0.0, le=0.2))
+    shake_amplitude_m: float = field(metadata=bounds(ge=0.0, le=0.1))
+    shake_frequency_hz: float = field(metadata=bounds(gt=0.0, le=10.0))
+    shake_cycles: int = field(metadata=bounds(ge=1, le=20))
+    grasp_timeout_s: float = field(metadata=bounds(gt=0.0, le=300.0))
+    camera_rate_hz: float = field(metadata=bounds(gt=0.0, le=60.0))
+    perceive_while_carrying: bool
+    offset_range_m: float = field(metadata=bounds(ge=0.0, le=0.3))
+    heavy_mass_kg: float = field(metadata=bounds(gt=0.0, le=5.0))
+    clearance_m: float = field(metadata=bounds(ge=0.0, le=0.1))
+    detection_iou: float = field(metadata=bounds(gt=0.0, le=1.0))
+    workers: int = field(metadata=bounds(ge=0, le=256))
+
+    def check(self) -> Problems:
+        # The shake's peak speed must stay within what the simulated arm can do, else the
+        # carrier clips it and the hand feels less than the stated acceleration.
+        peak = 2 * math.pi * self.shake_frequency_hz * self.shake_amplitude_m
+        if peak > 0.25:
+            yield "shake_amplitude_m", (
+                f"peak wrist speed {peak:.2f} m/s (2 pi f A) exceeds 0.25 m/s, the simulated "
+                "arm's speed (sim.wrist_max_speed_m_s default): lower the amplitude or frequency"
+            )
+
+
+@dataclass(frozen=True)
 class GraspdSettings:
     hand: HandSettings
     actuators: ActuatorLimits
@@ -509,6 +541,7 @@ class GraspdSettings:
     daemon: DaemonSettings
     can: CanSettings
     sim: SimSettings
+    eval: EvalSettings
     source: str = ""
 
     def check(self) -> Problems:

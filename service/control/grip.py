@@ -12,6 +12,9 @@ the limit and moves no further. Per finger:
 - slip: a holding finger whose contact falls below half the threshold for `slip_ticks`
   updates (contact lost, the object sliding out) has its force raised by `slip_step_n`, up to
   the strongest level, and is reported; it keeps pressing;
+- the verdict: closing is over when no finger is still closing; it holds with the thumb and
+  `min_fingers` in contact, declared once those fingers have come to rest (closing joint
+  slower than `settled_speed_rad_s`), that is once the squeeze has built up;
 - faults: a finger with an over-current or over-temperature fault holds with
   `fault_force_scale` of its force (never zero: a fault never opens the hand).
 
@@ -58,6 +61,7 @@ class _Finger:
     phase: Phase = Phase.IDLE
     force_n: float = 0.0
     quiet: int = 0  # consecutive updates with its contact below half the threshold
+    moving: bool = False  # holding, its closing joint still moving faster than settled
     weakened: bool = False
 
 
@@ -187,6 +191,10 @@ class GripController:
                     events.append(
                         f"{f}: slip (contact {c:.1f} N), force {before:.1f} -> {g.force_n:.1f} N"
                     )
+            if g.phase == Phase.HOLDING:
+                # Still closing in: the squeeze is building (the verdict waits for it).
+                speed = abs(float(state.velocities_rad_s[j]))
+                g.moving = speed > self.settings.settled_speed_rad_s
             faulted = (
                 any(int(state.faults[k]) & int(_WEAKENING) for k in _FINGER_JOINTS[f])
                 if state.faults
@@ -220,7 +228,10 @@ class GripController:
             return False, ""
         held = [f for f, p in phases.items() if p == Phase.HOLDING]
         if "thumb" in held and len(held) >= self.settings.min_fingers:
-            return True, ""
+            # Holding once the pressing fingers have come to rest: until then the force is
+            # still building, and an object lifted at once slides in the hand (2 cm measured).
+            settling = any(self._fingers[f].moving for f in held)
+            return (not settling or timed_out), ""
         if not any(p != Phase.IDLE for p in phases.values()):
             if self._resumed:
                 return False, ""  # a resumed grip with nothing in contact: nothing to close
