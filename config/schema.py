@@ -513,16 +513,6 @@ class EvalSettings:
     detection_iou: float = field(metadata=bounds(gt=0.0, le=1.0))
     workers: int = field(metadata=bounds(ge=0, le=256))
 
-    def check(self) -> Problems:
-        # The shake's peak speed must stay within what the simulated arm can do, else the
-        # carrier clips it and the hand feels less than the stated acceleration.
-        peak = 2 * math.pi * self.shake_frequency_hz * self.shake_amplitude_m
-        if peak > 0.25:
-            yield "shake_amplitude_m", (
-                f"peak wrist speed {peak:.2f} m/s (2 pi f A) exceeds 0.25 m/s, the simulated "
-                "arm's speed (sim.wrist_max_speed_m_s default): lower the amplitude or frequency"
-            )
-
 
 @dataclass(frozen=True)
 class GraspdSettings:
@@ -545,6 +535,16 @@ class GraspdSettings:
     source: str = ""
 
     def check(self) -> Problems:
+        # The shake's peak speed must stay within what the simulated arm can do, else the
+        # carrier clips it and the hand feels less than the stated acceleration.
+        e = self.eval
+        peak = 2 * math.pi * e.shake_frequency_hz * e.shake_amplitude_m
+        if peak > self.sim.wrist_max_speed_m_s:
+            yield (
+                "eval.shake_amplitude_m",
+                f"peak wrist speed 2 pi f A = {peak:.2f} m/s exceeds sim.wrist_max_speed_m_s "
+                f"({self.sim.wrist_max_speed_m_s} m/s): lower the amplitude or the frequency",
+            )
         top = self.actuators.max_fingertip_force_n
         for name, force in self.grip.levels_n.items():
             if force > top:

@@ -108,6 +108,9 @@ def test_package_views_carry_only_their_settings() -> None:
         ("[hand]\nurdf_left = 'missing.urdf'\n", "hand.urdf_left", "no such URDF"),
         ("[hand]\nfingertip_radius_m = 'r'\n", "hand.fingertip_radius_m", "number"),
         ("hand = 3\n", "hand", "must be a table"),
+        ("[eval]\nshake_amplitude_m = 0.05\n", "eval.shake_amplitude_m", "exceeds sim."),
+        ("[eval]\nslip_bound_m = 0.0\n", "eval.slip_bound_m", "must be > 0"),
+        ("[grip]\nsettled_speed_rad_s = -1.0\n", "grip.settled_speed_rad_s", "must be > 0"),
     ],
 )
 def test_malformed_config_names_key_and_reason(
