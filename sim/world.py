@@ -51,6 +51,9 @@ class SceneObject:
     link_T_com: np.ndarray
 
 
+_EYE3 = np.eye(3)
+
+
 class SimWorld:
     def __init__(self, settings: GraspdSettings, renderer: str | None = None) -> None:
         self.settings = settings
@@ -357,8 +360,9 @@ class SimWorld:
         cur, tgt = self._wrist_set, self._wrist_target
         dp = tgt[:3, 3] - cur[:3, 3]
         dist = float(np.linalg.norm(dp))
-        rel = Rotation.from_matrix(tgt[:3, :3] @ cur[:3, :3].T)
-        angle = float(np.linalg.norm(rel.as_rotvec()))
+        # The rotation angle by the trace (a Rotation per step costs 0.1 ms at 1 kHz).
+        cos = (float(np.trace(tgt[:3, :3] @ cur[:3, :3].T)) - 1.0) / 2.0
+        angle = math.acos(min(1.0, max(-1.0, cos)))
         if dist < 1e-9 and angle < 1e-9:
             self._wrist_moving = False
             return
@@ -369,8 +373,11 @@ class SimWorld:
             frac = min(frac, sim.wrist_max_angular_speed_rad_s * self.dt / angle)
         new = np.eye(4)
         new[:3, 3] = cur[:3, 3] + frac * dp
-        slerp = Slerp([0.0, 1.0], Rotation.from_matrix([cur[:3, :3], tgt[:3, :3]]))
-        new[:3, :3] = slerp([frac]).as_matrix()[0]
+        if angle < 1e-9:
+            new[:3, :3] = tgt[:3, :3]  # a translation (a lift, a shake): no Slerp to build
+        else:
+            slerp = Slerp([0.0, 1.0], Rotation.from_matrix([cur[:3, :3], tgt[:3, :3]]))
+            new[:3, :3] = slerp([frac]).as_matrix()[0]
         self._wrist_set = new
         pos, quat = pos_quat(new @ self._hand_link_T_com)
         pb.changeConstraint(self._wrist, pos, quat, maxForce=sim.wrist_max_force_n, **self._c)
@@ -420,6 +427,28 @@ class SimWorld:
                     out[k] += cp[9]
         return out
 
+    def finger_contacts_with(self, body: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Each finger's contact points on `body` (world frame, on the body's surface) and
+        their normal forces (N): the measured contacts a trial compares with the plan's."""
+        found: dict[str, tuple[list, list]] = {}
+        for cp in pb.getContactPoints(bodyA=self.hand, bodyB=body, **self._c):
+            k = self._finger_of_link.get(cp[3])
+            if k is not None:
+                pts, forces = found.setdefault(FINGERS[k], ([], []))
+                pts.append(cp[6])
+                forces.append(cp[9])
+        return {
+            f: (np.array(p, dtype=float), np.array(n, dtype=float)) for f, (p, n) in found.items()
+        }
+
+    def touches(self, a: int, b: int) -> bool:
+        """Whether two bodies (objects, the table: `table`) are in contact."""
+        return bool(pb.getContactPoints(bodyA=a, bodyB=b, **self._c))
+
+    @property
+    def table(self) -> int:
+        return self._table
+
     def hand_touches(self, body: int) -> bool:
         return bool(pb.getContactPoints(bodyA=self.hand, bodyB=body, **self._c))
 
@@ -457,7 +486,8 @@ class SimWorld:
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise ValueError("world_T_hand must be a finite 4x4 transform")
         R = T[:3, :3]
-        if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+        # (A cheap check: the carrier is commanded every physics step in the trials.)
+        if float(np.abs(R @ R.T - _EYE3).max()) > 1e-6 or np.linalg.det(R) < 0:
             raise ValueError("world_T_hand's rotation is not a proper rotation")
         self._wrist_target = T.copy()
         self._wrist_moving = True

@@ -53,6 +53,7 @@ from service.api import (
 )
 from service.control.grip import GripController
 from service.control.loop import ControlEvent, ControlLoop, EventKind
+from service.control.poses import pose_reached
 from service.daemon.children import Child
 from service.daemon.messages import (
     SceneRef,
@@ -677,7 +678,7 @@ class Daemon:
             target = start @ pose
             wrist.command_pose(target)  # type: ignore[union-attr]
             deadline = time.monotonic() + d.wrist_waypoint_timeout_s
-            while not _reached(wrist.pose(), target, d.wrist_reached_m, d.wrist_reached_rad):  # type: ignore[union-attr]
+            while not pose_reached(wrist.pose(), target, d.wrist_reached_m, d.wrist_reached_rad):  # type: ignore[union-attr]
                 if time.monotonic() > deadline:
                     return False, f"waypoint {k} of {len(path) - 1} not reached in time"
                 await asyncio.sleep(0.01)
@@ -896,16 +897,6 @@ def _answer(query: zenoh.Query, reply: bytes) -> None:
         query.reply(query.key_expr, reply)
     with contextlib.suppress(Exception):
         query.drop()
-
-
-def _reached(pose: np.ndarray | None, target: np.ndarray, tol_m: float, tol_rad: float) -> bool:
-    if pose is None:
-        return False
-    if np.linalg.norm(pose[:3, 3] - target[:3, 3]) > tol_m:
-        return False
-    r = pose[:3, :3].T @ target[:3, :3]
-    angle = float(np.arccos(np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0)))
-    return angle <= tol_rad
 
 
 async def run_daemon(
