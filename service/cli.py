@@ -126,6 +126,12 @@ def cmd_model(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_trial(args: argparse.Namespace) -> int:
+    from service.eval import trial_cli
+
+    return trial_cli.run(args, settings_of(args))
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from service.bench.stats import table
 
@@ -133,6 +139,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
     notes: list[str] = []
     if args.target == "perception":
         return _bench_perception(args, settings)
+    if args.target == "grasp":
+        from service.eval import bench_cli
+
+        return bench_cli.run(args, settings)
     if args.target == "control":
         from service.bench import control_bench
 
@@ -339,6 +349,7 @@ def build_parser() -> argparse.ArgumentParser:
             "trajectory",
             "planning",
             "control",
+            "grasp",
         ],
         help="model: FK and Jacobian call times; sim: render time per frame (EGL "
         "and tiny, each camera) and lock-step physics step time; perception: the pipeline "
@@ -347,7 +358,9 @@ def build_parser() -> argparse.ArgumentParser:
         "first solution, cost at budgets); trajectory: Ruckig segments and the online tracker; "
         "planning: the grasp planner on the paper's scenes (wrist fixed) and offset scenes "
         "(wrist planned), pool and inline, judged by the simulator's truth; control: the control "
-        "loop's period error and overruns, idle and beside perception and planning",
+        "loop's period error and overruns, idle and beside perception and planning; grasp: the "
+        "evaluation matrix of simulated grasp trials (Table 1, Table 2, extended set, clutter), "
+        "detection precision and recall, and DIR/report.md",
     )
     p.add_argument(
         "--n",
@@ -386,6 +399,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print JSON")
+    from service.eval import bench_cli
+
+    bench_cli.add_arguments(p)
     add_config_args(p)
     p.set_defaults(func=cmd_bench)
 
@@ -404,6 +420,10 @@ def build_parser() -> argparse.ArgumentParser:
     from service.daemon import run_cli
 
     run_cli.add_parser(sub, add_config_args, cmd_run)
+
+    from service.eval import trial_cli
+
+    trial_cli.add_parser(sub, add_config_args, cmd_trial)
 
     p = sub.add_parser(
         "demo",

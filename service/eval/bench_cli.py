@@ -1,0 +1,133 @@
+"""`graspd bench grasp`: the evaluation matrix, detection precision and recall, the report."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from config import GraspdSettings
+
+PARTS = ("table1", "table2", "extended", "clutter", "detection")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("grasp (the evaluation matrix)")
+    g.add_argument(
+        "--trials", type=int, default=50, help="grasp: trials per Table 1 cell (default 50)"
+    )
+    g.add_argument("--table2-trials", type=int, default=20, help="grasp: Table 2 trials (20)")
+    g.add_argument(
+        "--extended-trials", type=int, default=5, help="grasp: trials per extended object (5)"
+    )
+    g.add_argument("--clutter-trials", type=int, default=10, help="grasp: per clutter cell (10)")
+    g.add_argument(
+        "--detection-seeds",
+        type=int,
+        default=3,
+        help="grasp: detection frames per kind, object and camera (3)",
+    )
+    g.add_argument(
+        "--parts",
+        default=",".join(PARTS),
+        help=f"grasp: which parts, comma-separated (default all: {','.join(PARTS)})",
+    )
+    g.add_argument("--out", type=Path, default=Path("out/eval"), help="grasp: output folder")
+    g.add_argument("--workers", type=int, default=None, help="grasp: parallel trials (cores)")
+
+
+def _git() -> str:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=10
+        )
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def run(args: argparse.Namespace, settings: GraspdSettings) -> int:
+    from service.eval import matrix, report
+
+    parts = [p.strip() for p in args.parts.split(",") if p.strip()]
+    unknown = [p for p in parts if p not in PARTS]
+    if unknown:
+        print(
+            f"graspd bench grasp: unknown parts {unknown} (known: {', '.join(PARTS)})",
+            file=sys.stderr,
+        )
+        return 2
+    for name in ("trials", "table2_trials", "extended_trials", "clutter_trials", "detection_seeds"):
+        if getattr(args, name) < 1:
+            print(f"graspd bench grasp: --{name.replace('_', '-')} must be >= 1", file=sys.stderr)
+            return 2
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
+    cells = [
+        c
+        for c in matrix.cells(
+            settings,
+            table1_trials=args.trials,
+            table2_trials=args.table2_trials,
+            extended_trials=args.extended_trials,
+            clutter_trials=args.clutter_trials,
+        )
+        if c.table in parts
+    ]
+    rows = matrix.run_matrix(
+        settings,
+        cells,
+        out,
+        config=None if args.config is None else str(args.config),
+        overrides=args.overrides,
+        workers=args.workers,
+        progress=not args.json,
+    )
+    detection = None
+    det_path = out / "detection.json"
+    if "detection" in parts:
+        if det_path.is_file():
+            detection = json.loads(det_path.read_text())
+        else:
+            from service.eval.detection import run_detection
+
+            if not args.json:
+                print("detection frames ...", file=sys.stderr)
+            detection = run_detection(settings, seeds=args.detection_seeds)
+            det_path.write_text(json.dumps(detection))
+    command = "graspd bench grasp " + shlex.join(
+        sys.argv[3:] if sys.argv[1:3] == ["bench", "grasp"] else []
+    )
+    header = [
+        f"Commit {_git()}, {time.strftime('%Y-%m-%d')}; {len(rows)} trials; this run "
+        f"{(time.monotonic() - t0) / 60:.1f} min (trials finished earlier are kept and not "
+        "re-run).",
+    ]
+    path = report.build_report(rows, detection, out, command.strip(), header)
+    summary = report.cell_summary(rows)
+    if args.json:
+        doc = {"bench": "grasp", "report": str(path), "cells": summary}
+        if detection is not None:
+            doc["detection"] = {k: v for k, v in detection.items() if k != "rows"}
+        print(json.dumps(doc, indent=2))
+    else:
+        width = max((len(c["cell"]) for c in summary), default=10)
+        print(f"{'cell':<{width}} {'trials':>6} {'success':>8} {'95 % interval':>16} {'shaken':>6}")
+        for c in summary:
+            lo, hi = c["wilson95"]
+            print(
+                f"{c['cell']:<{width}} {c['trials']:>6} {100 * c['rate']:>7.1f}% "
+                f"[{100 * lo:5.1f}, {100 * hi:5.1f}] {c['shaken']:>6}"
+            )
+        if detection is not None:
+            print(
+                f"detection: precision {detection['precision']}, recall {detection['recall']} "
+                f"over {detection['frames']} frames"
+            )
+        print(f"report: {path}")
+    return 0

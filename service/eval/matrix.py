@@ -1,0 +1,306 @@
+"""`graspd bench grasp`: the evaluation's matrix of trials (docs/evaluation.md).
+
+- Table 1: the cylinder and the block seen from the front, wrist-adjacent and top cameras,
+  the wrist fixed, noise-free and with the depth noise model; each object set down by the
+  seeded person within 1 cm of the nominal grasp centre at a yaw within +/- 15 degrees.
+- Table 2: the paper's experiment: the fixed camera, the cylinder at random lateral and depth
+  offsets within `eval.offset_range_m` (0.12 m) of the nominal grasp centre, so the wrist is
+  planned, with noise (a real camera's run); and the same lifting `eval.heavy_mass_kg`.
+- Extended: further objects (catalogue shapes, pybullet_data's meshes, a sample of
+  random_urdfs) and clutter of 2-3 objects, with noise.
+
+Trials run in spawned processes (`eval.workers`, 0 = one per core), each lock-step
+(`service.eval.trial`). Every finished trial is appended to DIR/trials.jsonl at once, so an
+interrupted run resumes where it stopped; the first trial of each cell also draws its
+perceived frame (DIR/frames/). Seeded: the same command gives the same trials.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+import traceback
+from collections.abc import Iterable, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from config import GraspdSettings
+from service.eval.trial import TrialSpec
+
+TABLE1_OBJECTS = ("cylinder", "block")
+TABLE1_CAMERAS = ("front", "wrist", "top")
+# The extended set beyond the paper's two objects (noise on): the catalogue's other shapes,
+# pybullet_data's two small primitives, and its meshes: the bunny and random_urdfs.
+# Of pybullet_data's 1095 URDFs as they load, only cube_small and sphere_small are sizes a hand
+# closes around and stay put on a table (a survey, docs/evaluation.md), so the meshes are
+# scaled: each to 3.5-6.5 cm wide and 5-13 cm tall as it settles, checked at three yaws.
+EXTENDED_OBJECTS: tuple[str, ...] = (
+    "sphere",
+    "cube",
+    "cube_small.urdf",
+    "sphere_small.urdf",
+    # Meshes scaled to 3.5-6.5 cm wide and 5-13 cm tall as they come to rest, at any yaw:
+    "bunny.obj@0.039",
+    "random_urdfs/004/004.obj@0.00791",
+    "random_urdfs/389/389.obj@0.00853",
+    "random_urdfs/394/394.obj@0.00903",
+    "random_urdfs/670/670.obj@0.00742",
+    "random_urdfs/581/581.obj@0.00752",
+    "random_urdfs/629/629.obj@0.00846",
+    "random_urdfs/262/262.obj@0.00866",
+    "random_urdfs/046/046.obj@0.00798",
+    "random_urdfs/633/633.obj@0.00744",
+    "random_urdfs/642/642.obj@0.00872",
+    "random_urdfs/406/406.obj@0.00822",
+    "random_urdfs/709/709.obj@0.00896",
+    "random_urdfs/421/421.obj@0.00782",
+    "random_urdfs/882/882.obj@0.00876",
+    "random_urdfs/430/430.obj@0.00816",
+    "random_urdfs/904/904.obj@0.00898",
+    "random_urdfs/382/382.obj@0.0085",
+    "random_urdfs/632/632.obj@0.00765",
+    "random_urdfs/310/310.obj@0.00884",
+)
+CLUTTER_TARGETS = ("cylinder", "block")
+_MAX_POOL_BREAKS = 5
+
+
+@dataclass(frozen=True)
+class Cell:
+    """A row of the report: `trials` trials of `spec`, seeds 0..trials-1."""
+
+    name: str
+    table: str  # "table1", "table2", "extended", "clutter"
+    spec: TrialSpec
+    trials: int
+
+    def specs(self) -> list[TrialSpec]:
+        return [replace(self.spec, seed=k) for k in range(self.trials)]
+
+
+def cells(
+    settings: GraspdSettings,
+    table1_trials: int = 50,
+    table2_trials: int = 20,
+    extended_trials: int = 5,
+    extended_objects: Sequence[str] = EXTENDED_OBJECTS,
+    clutter_trials: int = 10,
+) -> list[Cell]:
+    e = settings.eval
+    out: list[Cell] = []
+    for noise in ("none", "realsense"):
+        for obj in TABLE1_OBJECTS:
+            for cam in TABLE1_CAMERAS:
+                spec = TrialSpec(obj, cam, offset_range_m=0.01, yaw_range_deg=15.0, noise=noise)
+                out.append(Cell(f"{obj}/{cam}/{noise}", "table1", spec, table1_trials))
+    t2 = TrialSpec(
+        "cylinder", "fixed", offset_range_m=e.offset_range_m, noise="realsense", wrist="planned"
+    )
+    out.append(Cell("cylinder/fixed/offsets", "table2", t2, table2_trials))
+    heavy = replace(t2, mass_kg=e.heavy_mass_kg)
+    out.append(
+        Cell(f"cylinder/fixed/offsets/{e.heavy_mass_kg:g}kg", "table2", heavy, table2_trials)
+    )
+    for obj in extended_objects:
+        spec = TrialSpec(obj, "front", offset_range_m=0.01, yaw_range_deg=180.0, noise="realsense")
+        out.append(Cell(f"{obj}/front/realsense", "extended", spec, extended_trials))
+    for obj in CLUTTER_TARGETS:
+        for k in (2, 3):
+            spec = TrialSpec(
+                obj, "front", offset_range_m=0.01, yaw_range_deg=15.0, noise="realsense", clutter=k
+            )
+            out.append(Cell(f"{obj}/front/clutter{k}", "clutter", spec, clutter_trials))
+    return out
+
+
+def trial_key(cell: str, seed: int) -> str:
+    return f"{cell}#{seed}"
+
+
+def load_done(path: Path) -> dict[str, dict[str, Any]]:
+    """The finished trials of an earlier (interrupted) run, by key; a torn last line (the run
+    was killed mid-write) is ignored."""
+    done: dict[str, dict[str, Any]] = {}
+    if not path.is_file():
+        return done
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(row, dict) and "key" in row:
+            done[row["key"]] = row
+    return done
+
+
+# --- the worker process ----------------------------------------------------------------------
+
+_SETTINGS: GraspdSettings | None = None
+
+
+def _init(config: str | None, overrides: tuple[str, ...]) -> None:
+    global _SETTINGS
+    from config import load_settings
+
+    _SETTINGS = load_settings(config, overrides)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def _run_one(cell: str, table: str, spec: dict[str, Any], frames_dir: str | None) -> dict[str, Any]:
+    from service.eval.trial import TrialSpec, run_trial
+
+    settings = _SETTINGS
+    assert settings is not None
+    ts = TrialSpec(**spec)
+    t0 = time.perf_counter()
+    try:
+        result, kept = run_trial(settings, ts, keep_frames=frames_dir is not None)
+    except Exception as exc:  # a trial that cannot run is recorded, not fatal to the matrix
+        text = "".join(traceback.format_exception_only(type(exc), exc)).strip()
+        return {
+            "key": trial_key(cell, ts.seed),
+            "cell": cell,
+            "table": table,
+            "spec": spec,
+            "success": False,
+            "failure": "error",
+            "grade": "none",
+            "detail": text,
+            "wall_s": time.perf_counter() - t0,
+        }
+    row = {"key": trial_key(cell, ts.seed), "cell": cell, "table": table, **result.as_dict()}
+    if frames_dir is not None and kept:
+        from service.eval.pictures import example_frame
+
+        name = cell.replace("/", "_").replace(".", "_") + ".png"
+        path = Path(frames_dir) / name
+        try:
+            example_frame(kept[0], row, path)
+            row["example_frame"] = f"frames/{name}"
+        except Exception as exc:  # a picture never costs the trial
+            row["example_frame_error"] = f"{type(exc).__name__}: {exc}"
+    return row
+
+
+# --- the parent ------------------------------------------------------------------------------
+
+
+class Progress:
+    """A one-line progress bar with an ETA on a terminal; a line every 5 % otherwise."""
+
+    def __init__(self, total: int, already: int, stream=sys.stderr) -> None:
+        self.total, self.done, self.start_done = total, already, already
+        self.t0 = time.monotonic()
+        self.stream = stream
+        self.tty = stream.isatty()
+        self._last_pct = -1
+
+    def update(self, label: str, failed: int) -> None:
+        self.done += 1
+        ran = self.done - self.start_done
+        rate = ran / max(1e-9, time.monotonic() - self.t0)
+        left = (self.total - self.done) / rate if rate > 0 else float("nan")
+        pct = 100 * self.done / max(1, self.total)
+        eta = f"{int(left // 60)}m{int(left % 60):02d}s" if left == left else "?"
+        text = f"{self.done}/{self.total} {pct:5.1f} % ETA {eta}, {failed} failed; {label}"
+        if self.tty:
+            width = 30
+            filled = int(width * self.done / max(1, self.total))
+            bar = "#" * filled + "." * (width - filled)
+            self.stream.write(f"\r[{bar}] {text[:100]:<100}")
+            self.stream.flush()
+        elif int(pct // 5) != self._last_pct:
+            self._last_pct = int(pct // 5)
+            print(text, file=self.stream, flush=True)
+
+    def close(self) -> None:
+        if self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def run_matrix(
+    settings: GraspdSettings,
+    cell_list: Iterable[Cell],
+    out_dir: Path,
+    *,
+    config: str | None = None,
+    overrides: Sequence[str] = (),
+    workers: int | None = None,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Run every trial of the cells not already in out_dir/trials.jsonl; return all rows of
+    the cells (earlier ones included), in cell order."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    frames_dir = out_dir / "frames"
+    frames_dir.mkdir(exist_ok=True)
+    path = out_dir / "trials.jsonl"
+    done = load_done(path)
+    cell_list = list(cell_list)
+    todo: list[tuple[str, str, dict[str, Any], str | None]] = []
+    for cell in cell_list:
+        for spec in cell.specs():
+            if trial_key(cell.name, spec.seed) not in done:
+                draw = str(frames_dir) if spec.seed == 0 else None
+                todo.append((cell.name, cell.table, asdict(spec), draw))
+    total = sum(c.trials for c in cell_list)
+    n_workers = workers or settings.eval.workers or os.cpu_count() or 1
+    bar = Progress(total, total - len(todo)) if progress else None
+    failed = sum(
+        1
+        for c in cell_list
+        for s in c.specs()
+        if not done.get(trial_key(c.name, s.seed), {}).get("success", True)
+    )
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    pending = list(todo)
+    breaks = 0
+    with path.open("a") as sink:
+        while pending:
+            try:
+                with ProcessPoolExecutor(
+                    n_workers,
+                    mp_context=ctx,
+                    initializer=_init,
+                    initargs=(config, tuple(overrides)),
+                    max_tasks_per_child=25,
+                ) as pool:
+                    futures = {pool.submit(_run_one, *job): job for job in pending}
+                    while futures:
+                        finished, _ = wait(futures, return_when=FIRST_COMPLETED)
+                        for fut in finished:
+                            job = futures.pop(fut)
+                            row = fut.result()
+                            sink.write(json.dumps(row) + "\n")
+                            sink.flush()
+                            done[row["key"]] = row
+                            pending.remove(job)
+                            failed += 0 if row.get("success") else 1
+                            if bar is not None:
+                                verdict = "ok" if row.get("success") else row.get("failure")
+                                bar.update(f"{row['key']}: {verdict}", failed)
+            except BrokenProcessPool:
+                # A worker died under a trial (pybullet crashed): the trials still pending are
+                # run again in a fresh pool; what finished is kept.
+                breaks += 1
+                if breaks > _MAX_POOL_BREAKS:
+                    raise RuntimeError(
+                        f"workers died {breaks} times; {len(pending)} trials left undone "
+                        f"(rerun the same command to resume)"
+                    ) from None
+                print("graspd bench grasp: a worker died; restarting the pool", file=sys.stderr)
+    if bar is not None:
+        bar.close()
+    return [
+        done[trial_key(c.name, s.seed)]
+        for c in cell_list
+        for s in c.specs()
+        if trial_key(c.name, s.seed) in done
+    ]

@@ -1,0 +1,157 @@
+"""Seeded grasp trials in the lock-step simulator (`service.eval.trial`): a regression guard
+of each kind of the evaluation (not the benchmark: `graspd bench grasp` is), and the judge on
+outcomes staged in the physics (the object dropped, the hand on the table, the object slid
+3 cm in the hand), checked against the simulator's own record of where things ended."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from config import load_settings
+from config.o7 import ACTUATED_JOINTS
+from service.eval.trial import TrialSpec, run_trial
+
+SETTINGS = load_settings(env={})
+LIFT = SETTINGS.eval.lift_m
+
+
+def _rose_m(result) -> float:
+    """How far the target's frame rose above where it stood (the world's table top is z = 0;
+    catalogue objects stand with their frame at half their height)."""
+    return float(result.final_world_T_obj[2][3])
+
+
+def _assert_held(result, standing_z: float) -> None:
+    assert result.success, (result.failure, result.detail, result.events)
+    # Independent of the judge: the simulator says the object is up in the air by the lift.
+    assert _rose_m(result) - standing_z == pytest.approx(LIFT, abs=SETTINGS.eval.slip_bound_m)
+    assert result.slip_mm is not None and result.slip_mm < 20.0
+    assert result.timings_ms["first_frame_to_first_command"] > 0
+
+
+@pytest.mark.parametrize(
+    "spec, standing_z",
+    [
+        # Table 1: the paper's cylinder (12 cm tall) from the front camera, wrist fixed.
+        (TrialSpec("cylinder", "front", seed=0, offset_range_m=0.01, yaw_range_deg=15.0), 0.06),
+        # Table 2's protocol: the fixed camera, an offset of up to 0.12 m, wrist planned, noise.
+        (
+            TrialSpec(
+                "cylinder",
+                "fixed",
+                seed=1,
+                offset_range_m=0.12,
+                noise="realsense",
+                wrist="planned",
+                shake=False,
+            ),
+            0.06,
+        ),
+        # The paper's lift protocol: 0.5 kg.
+        (TrialSpec("cylinder", "front", seed=2, mass_kg=0.5, shake=False), 0.06),
+        # Clutter: two more objects around the block (11 cm tall).
+        (
+            TrialSpec(
+                "block",
+                "front",
+                seed=0,
+                offset_range_m=0.01,
+                yaw_range_deg=15.0,
+                noise="realsense",
+                clutter=2,
+                shake=False,
+            ),
+            0.055,
+        ),
+    ],
+    ids=["table1-cylinder-front", "table2-fixed-offset", "heavy-0.5kg", "clutter-block"],
+)
+def test_seeded_trials_of_each_kind_succeed(spec: TrialSpec, standing_z: float) -> None:
+    result, _ = run_trial(SETTINGS, spec)
+    _assert_held(result, standing_z)
+    if spec.shake:
+        assert result.grade == "shaken"
+    if spec.wrist == "planned":
+        assert result.plan["wrist"] == "planned"
+    assert result.segmentation is not None and result.segmentation["iou"] > 0.9
+
+
+def test_an_object_let_go_during_the_hold_is_judged_dropped() -> None:
+    def let_go(world, phase: str, t: float) -> None:
+        if phase == "hold" and t > 0.5:  # the person's hand opens: zero force, open targets
+            world.set_force_limits([0.0] * 5)
+            world.command_hand(world.lower_act)
+
+    spec = TrialSpec("cylinder", "front", seed=0, shake=False)
+    result, _ = run_trial(SETTINGS, spec, disturb=let_go)
+    assert (result.success, result.failure) == (False, "dropped")
+    assert _rose_m(result) < 0.07  # the simulator: it fell back toward the table
+
+
+def test_an_object_slid_3_cm_down_the_hand_is_judged_slipped() -> None:
+    moved = []
+
+    def slide(world, phase: str, t: float) -> None:
+        if phase == "hold" and t > 1.0 and not moved:
+            # 3 cm down along the cylinder's own axis: the fingers keep their grip on its side.
+            obj = world.objects[0]
+            pose = world.object_pose(obj)
+            pose[2, 3] -= 0.03
+            world.place_object(obj, pose)
+            moved.append(t)
+
+    spec = TrialSpec("cylinder", "front", seed=0, shake=False)
+    result, _ = run_trial(SETTINGS, spec, disturb=slide)
+    assert moved
+    assert (result.success, result.failure) == (False, "slipped")
+    # The staged 3 cm, plus the few millimetres the fingers re-settle by on the moved object.
+    assert result.slip_mm == pytest.approx(30.0, abs=8.0)
+
+
+def test_a_hand_driven_onto_the_table_is_judged_a_table_collision() -> None:
+    pushed = []
+
+    def lower(world, phase: str, t: float) -> None:
+        if phase == "grasp" and not pushed:
+            pose = world.wrist_pose()
+            pose[2, 3] -= 0.05  # the hand base is 6 cm above the table, its edge 3 cm
+            world.command_wrist(pose)
+            pushed.append(t)
+
+    spec = TrialSpec("cylinder", "front", seed=0, shake=False)
+    result, _ = run_trial(SETTINGS, spec, disturb=lower)
+    assert (result.success, result.failure) == (False, "table_collision")
+
+
+def test_bad_specs_are_refused_before_any_world_is_built() -> None:
+    for kwargs in (
+        {"camera": "side"},
+        {"noise": "gaussian"},
+        {"wrist": "free"},
+        {"seed": -1},
+        {"offset_range_m": float("nan")},
+        {"mass_kg": 0.0},
+        {"clutter": 9},
+    ):
+        with pytest.raises(ValueError):
+            TrialSpec(**kwargs)
+    with pytest.raises(ValueError, match="unknown object"):
+        run_trial(SETTINGS, TrialSpec("no-such-object"))
+
+
+def test_the_trial_drives_the_hand_only_within_its_joint_limits() -> None:
+    """The commanded joints recorded by the control loop stay inside the URDF's limits
+    (the loop's own clamp is the code under test; the limits come from the URDF)."""
+    from service.perceive_cli import hand_model
+
+    model = hand_model(SETTINGS)
+    seen: list[np.ndarray] = []
+
+    def record(world, phase: str, t: float) -> None:
+        seen.append(world.targets)
+
+    run_trial(SETTINGS, TrialSpec("cylinder", "top", seed=3, shake=False), disturb=record)
+    q = np.array(seen)
+    assert q.shape[1] == len(ACTUATED_JOINTS)
+    assert np.all(q >= model.lower_act - 1e-9) and np.all(q <= model.upper_act + 1e-9)
