@@ -229,7 +229,7 @@ class SimWorld:
         if world_T_obj is None:
             centre = self.nominal_grasp_centre_world()
             world_T_obj = np.eye(4)
-            world_T_obj[:3, :3] = Rotation.from_euler("z", yaw_rad).as_matrix()
+            world_T_obj[:3, :3] = Rotation.from_euler("z", yaw_rad).as_matrix() @ spec.up_rotation()
             c_rot = world_T_obj[:3, :3] @ local_centre
             world_T_obj[:3, 3] = [
                 centre[0] + xy_offset_m[0] - c_rot[0],

@@ -20,6 +20,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--trials", type=int, default=50, help="grasp: trials per Table 1 cell (default 50)"
     )
+    g.add_argument(
+        "--noisy-trials",
+        type=int,
+        default=None,
+        help="grasp: trials per Table 1 cell with the noise model (default: --trials)",
+    )
     g.add_argument("--table2-trials", type=int, default=20, help="grasp: Table 2 trials (20)")
     g.add_argument(
         "--extended-trials", type=int, default=5, help="grasp: trials per extended object (5)"
@@ -62,7 +68,7 @@ def run(args: argparse.Namespace, settings: GraspdSettings) -> int:
         )
         return 2
     for name in ("trials", "table2_trials", "extended_trials", "clutter_trials", "detection_seeds"):
-        if getattr(args, name) < 1:
+        if getattr(args, name) < 1 or (args.noisy_trials is not None and args.noisy_trials < 1):
             print(f"graspd bench grasp: --{name.replace('_', '-')} must be >= 1", file=sys.stderr)
             return 2
     out: Path = args.out
@@ -74,6 +80,7 @@ def run(args: argparse.Namespace, settings: GraspdSettings) -> int:
             settings,
             table1_trials=args.trials,
             table2_trials=args.table2_trials,
+            noisy_trials=args.noisy_trials,
             extended_trials=args.extended_trials,
             clutter_trials=args.clutter_trials,
         )

@@ -35,36 +35,38 @@ from service.eval.trial import TrialSpec
 TABLE1_OBJECTS = ("cylinder", "block")
 TABLE1_CAMERAS = ("front", "wrist", "top")
 # The extended set beyond the paper's two objects (noise on): the catalogue's other shapes,
-# pybullet_data's two small primitives, and its meshes: the bunny and random_urdfs.
-# Of pybullet_data's 1095 URDFs as they load, only cube_small and sphere_small are sizes a hand
-# closes around and stay put on a table (a survey, docs/evaluation.md), so the meshes are
-# scaled: each to 3.5-6.5 cm wide and 5-13 cm tall as it settles, checked at three yaws.
+# pybullet_data's two small primitives, random_urdfs stood on end, and meshes (the bunny,
+# random_urdfs). Of pybullet_data's 1095 URDFs as they load, only cube_small and sphere_small
+# are sizes a hand closes around that stay put on a table (a survey, docs/evaluation.md); nine
+# random_urdfs bars do when stood on end; the meshes are scaled, each to 3.5-6.5 cm wide and
+# 5-13 cm tall as it settles, checked at three yaws.
 EXTENDED_OBJECTS: tuple[str, ...] = (
     "sphere",
     "cube",
+    "can",
+    "slim_cylinder",
+    "tall_box",
+    "wide_block",
     "cube_small.urdf",
     "sphere_small.urdf",
+    # random_urdfs bars 3-4 cm across and 12-15 cm long, stood on end (their own axis up):
+    "random_urdfs/104/104.urdf^+y",
+    "random_urdfs/133/133.urdf^-y",
+    "random_urdfs/166/166.urdf^-y",
+    "random_urdfs/604/604.urdf^+y",
+    "random_urdfs/606/606.urdf^+y",
+    "random_urdfs/641/641.urdf^+y",
+    "random_urdfs/778/778.urdf^+y",
+    "random_urdfs/876/876.urdf^+y",
+    "random_urdfs/898/898.urdf^+y",
     # Meshes scaled to 3.5-6.5 cm wide and 5-13 cm tall as they come to rest, at any yaw:
     "bunny.obj@0.039",
     "random_urdfs/004/004.obj@0.00791",
     "random_urdfs/389/389.obj@0.00853",
     "random_urdfs/394/394.obj@0.00903",
-    "random_urdfs/670/670.obj@0.00742",
-    "random_urdfs/581/581.obj@0.00752",
     "random_urdfs/629/629.obj@0.00846",
-    "random_urdfs/262/262.obj@0.00866",
-    "random_urdfs/046/046.obj@0.00798",
-    "random_urdfs/633/633.obj@0.00744",
     "random_urdfs/642/642.obj@0.00872",
-    "random_urdfs/406/406.obj@0.00822",
-    "random_urdfs/709/709.obj@0.00896",
-    "random_urdfs/421/421.obj@0.00782",
     "random_urdfs/882/882.obj@0.00876",
-    "random_urdfs/430/430.obj@0.00816",
-    "random_urdfs/904/904.obj@0.00898",
-    "random_urdfs/382/382.obj@0.0085",
-    "random_urdfs/632/632.obj@0.00765",
-    "random_urdfs/310/310.obj@0.00884",
 )
 CLUTTER_TARGETS = ("cylinder", "block")
 _MAX_POOL_BREAKS = 5
@@ -87,6 +89,7 @@ def cells(
     settings: GraspdSettings,
     table1_trials: int = 50,
     table2_trials: int = 20,
+    noisy_trials: int | None = None,
     extended_trials: int = 5,
     extended_objects: Sequence[str] = EXTENDED_OBJECTS,
     clutter_trials: int = 10,
@@ -97,7 +100,8 @@ def cells(
         for obj in TABLE1_OBJECTS:
             for cam in TABLE1_CAMERAS:
                 spec = TrialSpec(obj, cam, offset_range_m=0.01, yaw_range_deg=15.0, noise=noise)
-                out.append(Cell(f"{obj}/{cam}/{noise}", "table1", spec, table1_trials))
+                n = table1_trials if noise == "none" or noisy_trials is None else noisy_trials
+                out.append(Cell(f"{obj}/{cam}/{noise}", "table1", spec, n))
     t2 = TrialSpec(
         "cylinder", "fixed", offset_range_m=e.offset_range_m, noise="realsense", wrist="planned"
     )
