@@ -1,0 +1,93 @@
+"""`graspd trial` and `graspd bench grasp` as a user runs them, the matrix's cells against the
+protocols they claim, and a run that resumes: the finished trials are kept, only the rest run."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from config import load_settings
+from service.eval import matrix
+from service.eval.report import build_report
+from service.eval.trial import TrialSpec
+from sim.objects import resolve
+from tests.service.cli_helpers import run
+
+SETTINGS = load_settings(env={})
+
+
+def test_the_cells_follow_the_papers_protocols() -> None:
+    cells = matrix.cells(SETTINGS, table1_trials=50, noisy_trials=10)
+    t1 = [c for c in cells if c.table == "table1"]
+    assert {(c.spec.object, c.spec.camera, c.spec.noise) for c in t1} == {
+        (o, cam, n)
+        for o in ("cylinder", "block")
+        for cam in ("front", "wrist", "top")
+        for n in ("none", "realsense")
+    }
+    assert all(c.spec.wrist == "fixed" for c in t1)
+    assert {c.trials for c in t1 if c.spec.noise == "none"} == {50}
+    assert {c.trials for c in t1 if c.spec.noise == "realsense"} == {10}
+    t2 = [c for c in cells if c.table == "table2"]
+    assert len(t2) == 2 and all(c.trials == 20 for c in t2)
+    for c in t2:  # the fixed camera, offsets within 0.12 m, the wrist planned, a real camera
+        s = c.spec
+        assert (s.camera, s.wrist, s.noise, s.offset_range_m) == (
+            "fixed",
+            "planned",
+            "realsense",
+            0.12,
+        )
+    assert sorted(c.spec.mass_kg for c in t2 if c.spec.mass_kg) == [0.5]
+    ext = [c for c in cells if c.table == "extended"]
+    assert len({c.spec.object for c in ext}) >= 20 and all(c.spec.noise == "realsense" for c in ext)
+    for c in ext:
+        resolve(c.spec.object)  # every one loads
+    assert {c.spec.clutter for c in cells if c.table == "clutter"} == {2, 3}
+    # Seeds 0..n-1: the same command, the same trials.
+    assert [s.seed for s in cells[0].specs()] == list(range(cells[0].trials))
+
+
+def test_a_torn_last_line_is_ignored_when_resuming(tmp_path: Path) -> None:
+    path = tmp_path / "trials.jsonl"
+    path.write_text(json.dumps({"key": "a#0", "success": True}) + "\n" + '{"key": "a#1", "succ')
+    assert set(matrix.load_done(path)) == {"a#0"}
+
+
+def test_an_interrupted_run_resumes_with_only_the_missing_trials(tmp_path: Path) -> None:
+    spec = TrialSpec("cylinder", "front", shake=False)
+    cell = matrix.Cell("cyl", "table1", spec, trials=2)
+    # Trial 0 "finished before the interruption" (a marker no real trial writes).
+    kept = {"key": "cyl#0", "cell": "cyl", "table": "table1", "success": True, "marker": 1}
+    (tmp_path / "trials.jsonl").write_text(json.dumps(kept) + "\n")
+    rows = matrix.run_matrix(SETTINGS, [cell], tmp_path, workers=1, progress=False)
+    assert [r["key"] for r in rows] == ["cyl#0", "cyl#1"]
+    assert rows[0] == kept  # not run again
+    assert rows[1]["spec"]["seed"] == 1 and "marker" not in rows[1]
+    lines = (tmp_path / "trials.jsonl").read_text().splitlines()
+    assert len(lines) == 2  # one new trial appended
+    # Everything done: a rerun starts no worker and changes nothing.
+    again = matrix.run_matrix(SETTINGS, [cell], tmp_path, workers=1, progress=False)
+    assert again == rows
+    assert (tmp_path / "trials.jsonl").read_text().splitlines() == lines
+    report = build_report(rows, None, tmp_path, "graspd bench grasp (test)")
+    text = report.read_text()
+    assert "cyl" in text and (tmp_path / "success_per_cell.png").is_file()
+
+
+def test_trial_cli_success_json_and_bad_input(graspd_bin: Path) -> None:
+    out = run(graspd_bin, "trial", "--object", "no-such-object")
+    assert out.returncode == 2 and "unknown object" in out.stderr
+    assert "Traceback" not in out.stderr
+    assert run(graspd_bin, "trial", "--camera", "side").returncode == 2
+    assert run(graspd_bin, "trial", "--mass", "-1").returncode == 2
+    out = run(graspd_bin, "trial", "--no-shake", "--json")
+    doc = json.loads(out.stdout)
+    assert out.returncode == (0 if doc["success"] else 1)
+    assert doc["spec"]["object"] == "cylinder" and doc["grade"] in ("held", "grasped", "none")
+    assert set(doc["timings_ms"]) >= {"perception", "planning", "first_frame_to_first_command"}
+
+
+def test_bench_grasp_refuses_unknown_parts(graspd_bin: Path, tmp_path: Path) -> None:
+    out = run(graspd_bin, "bench", "grasp", "--parts", "table9", "--out", str(tmp_path))
+    assert out.returncode == 2 and "unknown parts" in out.stderr
