@@ -512,6 +512,7 @@ class EvalSettings:
     clearance_m: float = field(metadata=bounds(ge=0.0, le=0.1))
     detection_iou: float = field(metadata=bounds(gt=0.0, le=1.0))
     workers: int = field(metadata=bounds(ge=0, le=256))
+    trial_stall_s: float = field(metadata=bounds(gt=0.0, le=7200.0))
 
 
 @dataclass(frozen=True)

@@ -67,8 +67,10 @@ def run(args: argparse.Namespace, settings: GraspdSettings) -> int:
             file=sys.stderr,
         )
         return 2
-    for name in ("trials", "table2_trials", "extended_trials", "clutter_trials", "detection_seeds"):
-        if getattr(args, name) < 1 or (args.noisy_trials is not None and args.noisy_trials < 1):
+    counts = ("trials", "noisy_trials", "table2_trials", "extended_trials", "clutter_trials")
+    for name in (*counts, "detection_seeds"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
             print(f"graspd bench grasp: --{name.replace('_', '-')} must be >= 1", file=sys.stderr)
             return 2
     out: Path = args.out
@@ -98,14 +100,16 @@ def run(args: argparse.Namespace, settings: GraspdSettings) -> int:
     detection = None
     det_path = out / "detection.json"
     if "detection" in parts:
+        made_with = {"seeds": args.detection_seeds, "settings": matrix.settings_digest(settings)}
         if det_path.is_file():
             detection = json.loads(det_path.read_text())
-        else:
+        if detection is None or detection.get("made_with") != made_with:
             from service.eval.detection import run_detection
 
             if not args.json:
                 print("detection frames ...", file=sys.stderr)
             detection = run_detection(settings, seeds=args.detection_seeds)
+            detection["made_with"] = made_with
             det_path.write_text(json.dumps(detection))
     command = "graspd bench grasp " + shlex.join(
         sys.argv[3:] if sys.argv[1:3] == ["bench", "grasp"] else []
@@ -115,7 +119,7 @@ def run(args: argparse.Namespace, settings: GraspdSettings) -> int:
         f"{(time.monotonic() - t0) / 60:.1f} min (trials finished earlier are kept and not "
         "re-run).",
     ]
-    path = report.build_report(rows, detection, out, command.strip(), header)
+    path = report.build_report(rows, detection, out, command.strip(), header, settings.eval)
     summary = report.cell_summary(rows)
     if args.json:
         doc = {"bench": "grasp", "report": str(path), "cells": summary}

@@ -117,10 +117,12 @@ def run_detection(settings: GraspdSettings, seeds: int = 3, progress=None) -> di
                 if progress is not None:
                     progress(rows[-1])
 
+    # The left hand's world; the right hand's palm faces +y (its world is mirrored).
+    mirror = -1.0 if settings.hand.side == "right" else 1.0
     for seed in range(seeds):
         rng = np.random.default_rng([seed, 4242])
         for obj in OBJECTS:
-            r, a = 0.03 * np.sqrt(rng.uniform()), rng.uniform(-np.pi, 0.0)
+            r, a = 0.03 * np.sqrt(rng.uniform()), mirror * rng.uniform(-np.pi, 0.0)
             request = SceneRequest(
                 objects=(obj,),
                 offset_m=(float(r * np.cos(a)), float(r * np.sin(a)), 0.0),
@@ -136,7 +138,9 @@ def run_detection(settings: GraspdSettings, seeds: int = 3, progress=None) -> di
         for obj in OBJECTS[:2]:
             dx, dy = OUTSIDE_OFFSETS_M[seed % len(OUTSIDE_OFFSETS_M)]
             request = SceneRequest(
-                objects=(obj,), offset_m=(dx, dy, 0.0), yaw_rad=float(rng.uniform(-np.pi, np.pi))
+                objects=(obj,),
+                offset_m=(dx, mirror * dy, 0.0),
+                yaw_rad=float(rng.uniform(-np.pi, np.pi)),
             )
             world, _ = build_scene(settings, request)
             with world:

@@ -17,11 +17,15 @@ perceived frame (DIR/frames/). Seeded: the same command gives the same trials.
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
+import hashlib
 import json
 import os
 import sys
 import time
 import traceback
+from collections import Counter, deque
 from collections.abc import Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -69,7 +73,7 @@ EXTENDED_OBJECTS: tuple[str, ...] = (
     "random_urdfs/882/882.obj@0.00876",
 )
 CLUTTER_TARGETS = ("cylinder", "block")
-_MAX_POOL_BREAKS = 5
+_MAX_DEATHS_PER_TRIAL = 2
 
 
 @dataclass(frozen=True)
@@ -228,6 +232,21 @@ class Progress:
             self.stream.flush()
 
 
+def settings_digest(settings: GraspdSettings) -> str:
+    """A short fingerprint of the settings a trial ran with: a resumed run re-runs the trials
+    that ran under other settings (another --config or --set), rather than mix them in."""
+    text = repr(dataclasses.replace(settings, source=""))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _still_valid(row: dict[str, Any] | None, spec: TrialSpec, digest: str) -> bool:
+    return (
+        row is not None
+        and row.get("spec") == json.loads(json.dumps(asdict(spec)))
+        and row.get("settings") == digest
+    )
+
+
 def run_matrix(
     settings: GraspdSettings,
     cell_list: Iterable[Cell],
@@ -238,18 +257,24 @@ def run_matrix(
     workers: int | None = None,
     progress: bool = True,
 ) -> list[dict[str, Any]]:
-    """Run every trial of the cells not already in out_dir/trials.jsonl; return all rows of
-    the cells (earlier ones included), in cell order."""
+    """Run every trial of the cells not already in out_dir/trials.jsonl (with the same spec
+    and settings); return all rows of the cells (earlier ones included), in cell order.
+
+    At most one trial per worker is in flight. A worker that dies (pybullet crashed) or hangs
+    (no trial finished for `eval.trial_stall_s`) takes the pool down: the trials that were in
+    flight are run again in a fresh pool, and a trial under which workers died twice is
+    recorded as `worker_died`."""
     out_dir.mkdir(parents=True, exist_ok=True)
     frames_dir = out_dir / "frames"
     frames_dir.mkdir(exist_ok=True)
     path = out_dir / "trials.jsonl"
     done = load_done(path)
+    digest = settings_digest(settings)
     cell_list = list(cell_list)
-    todo: list[tuple[str, str, dict[str, Any], str | None]] = []
+    todo: deque[tuple[str, str, dict[str, Any], str | None]] = deque()
     for cell in cell_list:
         for spec in cell.specs():
-            if trial_key(cell.name, spec.seed) not in done:
+            if not _still_valid(done.get(trial_key(cell.name, spec.seed)), spec, digest):
                 draw = str(frames_dir) if spec.seed == 0 else None
                 todo.append((cell.name, cell.table, asdict(spec), draw))
     total = sum(c.trials for c in cell_list)
@@ -263,43 +288,60 @@ def run_matrix(
     )
     import multiprocessing
 
+    # Before the workers exist (numpy's BLAS reads it when it loads): one thread per trial, so
+    # that the parallel trials do not oversubscribe the cores.
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     ctx = multiprocessing.get_context("spawn")
-    pending = list(todo)
-    breaks = 0
+    deaths: Counter[str] = Counter()
+
+    def record(row: dict[str, Any], sink) -> None:
+        nonlocal failed
+        row["settings"] = digest
+        text = json.dumps(row)
+        sink.write(text + "\n")
+        sink.flush()
+        done[row["key"]] = json.loads(text)  # as a resumed run will read it back
+        failed += 0 if row.get("success") else 1
+        if bar is not None:
+            verdict = "ok" if row.get("success") else row.get("failure")
+            bar.update(f"{row['key']}: {verdict}", failed)
+
     with path.open("a") as sink:
-        while pending:
+        while todo:
+            in_flight: dict[Any, tuple[str, str, dict[str, Any], str | None]] = {}
+            pool = ProcessPoolExecutor(
+                n_workers, mp_context=ctx, initializer=_init, initargs=(config, tuple(overrides))
+            )
             try:
-                with ProcessPoolExecutor(
-                    n_workers,
-                    mp_context=ctx,
-                    initializer=_init,
-                    initargs=(config, tuple(overrides)),
-                    max_tasks_per_child=25,
-                ) as pool:
-                    futures = {pool.submit(_run_one, *job): job for job in pending}
-                    while futures:
-                        finished, _ = wait(futures, return_when=FIRST_COMPLETED)
-                        for fut in finished:
-                            job = futures.pop(fut)
-                            row = fut.result()
-                            sink.write(json.dumps(row) + "\n")
-                            sink.flush()
-                            done[row["key"]] = row
-                            pending.remove(job)
-                            failed += 0 if row.get("success") else 1
-                            if bar is not None:
-                                verdict = "ok" if row.get("success") else row.get("failure")
-                                bar.update(f"{row['key']}: {verdict}", failed)
+                while todo or in_flight:
+                    while todo and len(in_flight) < n_workers:
+                        job = todo.popleft()
+                        in_flight[pool.submit(_run_one, *job)] = job
+                    finished, _ = wait(
+                        in_flight, timeout=settings.eval.trial_stall_s, return_when=FIRST_COMPLETED
+                    )
+                    if not finished:
+                        _kill_workers(pool)  # hung: the pool breaks, handled below
+                        raise BrokenProcessPool("no trial finished in eval.trial_stall_s")
+                    for fut in finished:
+                        row = fut.result()  # BrokenProcessPool when its worker died
+                        in_flight.pop(fut)
+                        record(row, sink)
             except BrokenProcessPool:
-                # A worker died under a trial (pybullet crashed): the trials still pending are
-                # run again in a fresh pool; what finished is kept.
-                breaks += 1
-                if breaks > _MAX_POOL_BREAKS:
-                    raise RuntimeError(
-                        f"workers died {breaks} times; {len(pending)} trials left undone "
-                        f"(rerun the same command to resume)"
-                    ) from None
                 print("graspd bench grasp: a worker died; restarting the pool", file=sys.stderr)
+                for fut, job in in_flight.items():
+                    if fut.done() and not fut.cancelled() and fut.exception() is None:
+                        record(fut.result(), sink)  # it finished before the pool broke
+                        continue
+                    key = trial_key(job[0], int(job[2]["seed"]))
+                    deaths[key] += 1
+                    if deaths[key] >= _MAX_DEATHS_PER_TRIAL:
+                        record(_died_row(job, deaths[key]), sink)
+                    else:
+                        todo.appendleft(job)
+            finally:
+                pool.shutdown(wait=False, cancel_futures=True)
     if bar is not None:
         bar.close()
     return [
@@ -308,3 +350,24 @@ def run_matrix(
         for s in c.specs()
         if trial_key(c.name, s.seed) in done
     ]
+
+
+def _kill_workers(pool: ProcessPoolExecutor) -> None:
+    # The executor has no public way to stop a worker stuck inside a task.
+    for proc in list(getattr(pool, "_processes", {}).values()):
+        with contextlib.suppress(Exception):
+            proc.kill()
+
+
+def _died_row(job: tuple[str, str, dict[str, Any], str | None], times: int) -> dict[str, Any]:
+    cell, table, spec, _ = job
+    return {
+        "key": trial_key(cell, int(spec["seed"])),
+        "cell": cell,
+        "table": table,
+        "spec": spec,
+        "success": False,
+        "failure": "worker_died",
+        "grade": "none",
+        "detail": f"the worker process died or hung under this trial {times} times",
+    }

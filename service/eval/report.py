@@ -13,6 +13,8 @@ from typing import Any
 
 import numpy as np
 
+from config import load_settings
+from config.schema import EvalSettings
 from service.eval import pictures
 from service.eval.stats import rate_text, wilson
 
@@ -83,26 +85,35 @@ def _by_cell(rows: Sequence[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
     return cells
 
 
+def _detection_rate(detection: dict[str, Any], k: str, n: str) -> str:
+    return rate_text(detection[k], detection[n]) if detection.get(n) else "- (no frames)"
+
+
 def build_report(
     rows: Sequence[dict[str, Any]],
     detection: dict[str, Any] | None,
     out_dir: Path,
     command: str,
     header: Sequence[str] = (),
+    settings: EvalSettings | None = None,
 ) -> Path:
-    """Write out_dir/report.md and its plots; return the report's path."""
+    """Write out_dir/report.md and its plots; return the report's path. `settings`: the
+    evaluation settings the trials ran with (their figures are quoted)."""
+    e = settings or load_settings(env={}).eval
     cells = _by_cell(rows)
     table_of = {r["cell"]: r.get("table", "") for r in rows}
     lines: list[str] = ["# graspd evaluation report", ""]
     lines += [f"Command: `{command}`", ""]
     lines += [*header, ""] if header else []
+    peak = (2 * math.pi * e.shake_frequency_hz) ** 2 * e.shake_amplitude_m
     lines += [
         "Success (docs/evaluation.md): the hand closes with confirmed contact of the thumb and "
         "another finger on the target, never touching the table; the wrist then lifts the "
-        "object 10 cm and holds it 5 s, the object moving less than 2 cm relative to the hand "
-        "from the grasp to the end of the hold. The shake tier (a stricter grade) then moves "
-        "the wrist +/-1.5 cm at 2 Hz along x, y and z in turn (2.4 m/s^2 peak). Intervals are "
-        "95 % Wilson score intervals.",
+        f"object {e.lift_m * 100:g} cm and holds it {e.hold_s:g} s, the object moving less "
+        f"than {e.slip_bound_m * 100:g} cm relative to the hand during the hold, and rising "
+        "with the hand. The shake tier (a stricter grade) then moves the wrist "
+        f"{e.shake_amplitude_m * 100:g} cm (1 - cos) at {e.shake_frequency_hz:g} Hz along x, y "
+        f"and z in turn ({peak:.1f} m/s^2 peak). Intervals are 95 % Wilson score intervals.",
         "",
     ]
 
@@ -138,6 +149,7 @@ def build_report(
         rs = cells[t2_name]
         heavy = cells.get(heavy_name or "", [])
         plan = _values(rs, "timings_ms", "planning")
+        slowest = _values(rs, "timings_ms", "planning_slowest_attempt")
         e2e = _values(rs, "timings_ms", "first_frame_to_first_command")
         perc = _values(rs, "timings_ms", "perception")
         render = _values(rs, "timings_ms", "render")
@@ -155,13 +167,14 @@ def build_report(
             f"{_med(_values(rs, 'segmentation', 'iou'), 4)}; "
             f"{_med(_values(rs, 'segmentation', 'precision'), 4)}, "
             f"{_med(_values(rs, 'segmentation', 'recall'), 4)} |",
-            f"| planning time, median / p95 / max (ms) | {PAPER_TABLE2['planning']} | "
-            f"{_med(plan)} / {_p(plan, 95)} / {max(plan) if plan else float('nan'):.1f} |",
+            f"| planning time, median / p95 of the executed plan; slowest attempt (ms) | "
+            f"{PAPER_TABLE2['planning']} | {_med(plan)} / {_p(plan, 95)}; "
+            f"{max(slowest) if slowest else float('nan'):.1f} |",
             f"| IK per finger, median (ms) | {PAPER_TABLE2['ik']} | "
             f"{_med(_values(rs, 'timings_ms', 'ik_per_finger'), 3)} |",
             f"| grasp success | {PAPER_TABLE2['success']} | {_rate(rs)} |",
             f"| shake tier | - | {_shake_rate(rs)} |",
-            f"| lift of {heavy[0]['spec']['mass_kg'] if heavy else 0.5} kg for 5 s | recorded, "
+            f"| lift of {e.heavy_mass_kg:g} kg for {e.hold_s:g} s | recorded, "
             f"not reported | {_rate(heavy) if heavy else '-'} |",
             f"| object centre error, median / p95 (mm) | {PAPER_TABLE2['pose_error']} | "
             f"{_med(centre, 2)} / {_p(centre, 95, 2)} |",
@@ -176,9 +189,9 @@ def build_report(
         if detection:
             lines += [
                 f"| detection precision | {PAPER_TABLE2['precision']} | "
-                f"{rate_text(detection['correct_detections'], detection['detections'])} |",
+                f"{_detection_rate(detection, 'correct_detections', 'detections')} |",
                 f"| detection recall | {PAPER_TABLE2['recall']} | "
-                f"{rate_text(detection['graspable_detected'], detection['graspable_frames'])} |",
+                f"{_detection_rate(detection, 'graspable_detected', 'graspable_frames')} |",
             ]
         fps = 1e3 / np.median(perc) if perc else float("nan")
         fps_r = 1e3 / (np.median(perc) + np.median(render)) if perc and render else float("nan")
@@ -190,12 +203,24 @@ def build_report(
         ]
     if detection:
         kinds = detection.get("by_kind", {})
+        if t2_name is None:
+            lines += [
+                "## Detection",
+                "",
+                "| metric | paper | ours |",
+                "|---|---|---|",
+                f"| precision | {PAPER_TABLE2['precision']} | "
+                f"{_detection_rate(detection, 'correct_detections', 'detections')} |",
+                f"| recall | {PAPER_TABLE2['recall']} | "
+                f"{_detection_rate(detection, 'graspable_detected', 'graspable_frames')} |",
+                "",
+            ]
         lines += [
             f"Detection frames: {detection['frames']} ({kinds.get('object', 0)} with an object "
             f"in the workspace, {kinds.get('empty', 0)} of the empty table, "
             f"{kinds.get('outside', 0)} with objects only outside the workspace), every "
-            "camera placement, noise off and on. A detection is correct at IoU >= 0.5 with a "
-            "real object's mask in the workspace.",
+            "camera placement, noise off and on. A detection is correct at IoU >= "
+            f"{e.detection_iou:g} with a real object's mask in the workspace.",
             "",
         ]
 
@@ -222,6 +247,22 @@ def build_report(
             )
         lines.append("")
 
+    # --- whatever no table above showed ------------------------------------------------------
+    shown = {f"{o}/{c}/{n}" for (o, c) in PAPER_TABLE1 for n in ("none", "realsense")}
+    shown |= {n for n in cells if table_of.get(n) in ("table2", "extended", "clutter")}
+    others = [n for n in cells if n not in shown]
+    if others:
+        lines += [
+            "## Other cells",
+            "",
+            "| cell | trials | success | shake tier | failures |",
+            "|---|---|---|---|---|",
+        ]
+        for n in others:
+            rs = cells[n]
+            lines.append(f"| {n} | {len(rs)} | {_rate(rs)} | {_shake_rate(rs)} | {_failures(rs)} |")
+        lines.append("")
+
     # --- failures, plots ---------------------------------------------------------------------
     reasons = Counter(r.get("failure") for r in rows if not r.get("success"))
     lines += ["## Failure reasons, all trials", ""]
@@ -239,7 +280,10 @@ def build_report(
         lines.append("")
 
     summary = [(n, sum(1 for r in rs if r.get("success")), len(rs)) for n, rs in cells.items()]
-    pictures.success_per_cell(summary, out_dir / "success_per_cell.png", "grasp success per cell")
+    if summary:
+        pictures.success_per_cell(
+            summary, out_dir / "success_per_cell.png", "grasp success per cell"
+        )
     latency = {
         "perception (ms)": _values(rows, "timings_ms", "perception"),
         "planning (ms)": _values(rows, "timings_ms", "planning"),

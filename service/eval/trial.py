@@ -42,6 +42,7 @@ WRIST = ("fixed", "planned")
 # Clutter comes from the catalogue (a seeded choice per object).
 CLUTTER_OBJECTS = ("cube", "sphere", "block", "cylinder")
 _SAMPLE_EVERY_S = 0.01  # the carried object's track is sampled this often
+_RECENT_FRAMES = 8  # perceived frames kept for scoring the one the executed plan used
 
 
 @dataclass(frozen=True)
@@ -281,6 +282,7 @@ class _Trial:
         )
         self.psettings = settings.for_perception()
         self.control_events: list[ControlEvent] = []
+        self.recent: dict[int, tuple[Any, np.ndarray, Any]] = {}
         self.pending_plan: tuple[int, Any] | None = None
         self.wrist_path: list[np.ndarray] = []
         self.wrist_attempt = 0
@@ -313,7 +315,13 @@ class _Trial:
 
     def _do(self, actions: list[Action]) -> None:
         for a in actions:
-            self._act(a)
+            try:
+                self._act(a)
+            except Exception as exc:  # as the daemon: a failed action holds and faults
+                self.control.hold()
+                if a.kind not in ("event", "hold", "stop_wrist"):
+                    detail = f"{a.kind}: {type(exc).__name__}: {exc}"
+                    self._do(self.sup.on_action_failed(a.kind, detail))
 
     def _act(self, action: Action) -> None:
         kind, data = action.kind, action.data
@@ -476,7 +484,6 @@ class _Trial:
         perceive_s = time.perf_counter() - t1
         self.rec.compute_s += perceive_s
         scene = result.scene
-        k = frame.intrinsics
         truth_mask = view.mask == self.target.label
         info: dict[str, Any] = {
             "render_ms": render_s * 1e3,
@@ -484,16 +491,7 @@ class _Trial:
             "found": scene.found,
             "failure": None if scene.failure is None else scene.failure.value,
         }
-        # Scored only when the frame can be planned on (the grasp waits for a scene): the
-        # pixel mask costs 0.1-0.5 s, and the frames while holding only feed slip checks.
-        if scene.found and self.sup.mode == Mode.PERCEIVING:
-            predicted = result.target_mask(k.width, k.height)
-            score = segmentation_score(predicted, truth_mask, frame.depth_m > 0)
-            info["segmentation"] = {
-                "precision": score.precision,
-                "recall": score.recall,
-                "iou": score.iou,
-            }
+        if scene.found:
             hand_T_world = np.linalg.inv(self.world.wrist_pose())
             centre = (
                 hand_T_world
@@ -504,10 +502,11 @@ class _Trial:
                 np.linalg.norm(np.asarray(scene.target.centre_hand) - centre[:3]) * 1e3
             )
             info["eta_empty"] = float(scene.target.eta_empty)
-            if self.keep_frames and len(self.kept) < 1:
-                self.kept.append(
-                    FrameRecord(frame.color, predicted, truth_mask, scene, k, frame.hand_T_cam)
-                )
+            # The pixel mask costs 0.1-0.5 s: it is scored afterwards, for the frame the
+            # executed plan was made on (`score_frame`); the recent frames are kept for that.
+            self.recent[int(scene.stamp_ns)] = (result, truth_mask, frame)
+            while len(self.recent) > _RECENT_FRAMES:
+                self.recent.pop(next(iter(self.recent)))
         self.rec.frames[int(scene.stamp_ns)] = info
         target = None
         if scene.target is not None:
@@ -589,6 +588,8 @@ class _Trial:
             code = "grip_failed"
         elif "halted" in why or "refused" in why or "wrist stopped" in why or "moved" in why:
             code = "execution_halted"
+        elif "stalled" in why:
+            code = "fault"
         else:
             code = "no_plan"
         return GraspOutcome(False, code, why)
@@ -656,11 +657,27 @@ class _Trial:
 
             def shaken(t: float, axis: int = axis) -> np.ndarray:
                 pose = top.copy()
-                pose[axis, 3] += e.shake_amplitude_m * math.sin(w * t)
+                # 1 - cos: from rest to rest (a sine would start with a step in speed).
+                pose[axis, 3] += e.shake_amplitude_m * (1.0 - math.cos(w * t))
                 return pose
 
             self._carry("shake", per_axis, shaken, track)
         return hold, self._carry_of(track, z0)
+
+    def score_frame(self, stamp: int | None) -> dict[str, float] | None:
+        """Segmentation precision, recall and IoU of a kept frame (None if not kept)."""
+        kept = self.recent.get(stamp) if stamp is not None else None
+        if kept is None:
+            return None
+        result, truth_mask, frame = kept
+        k = frame.intrinsics
+        predicted = result.target_mask(k.width, k.height)
+        score = segmentation_score(predicted, truth_mask, frame.depth_m > 0)
+        if self.keep_frames:
+            self.kept.append(
+                FrameRecord(frame.color, predicted, truth_mask, result.scene, k, frame.hand_T_cam)
+            )
+        return {"precision": score.precision, "recall": score.recall, "iou": score.iou}
 
     def _record_touches(self) -> None:
         """The measured contact centroid of each finger on the target when grip control first
@@ -767,6 +784,10 @@ def run_trial(
             timings["render"] = frame["render_ms"]
             timings["perception"] = frame["perceive_ms"]
         ok_plans = [p for p in rec.plans if p["ok"]]
+        if rec.plans:
+            # Every attempt counts: the failed and timed-out ones are the slow ones.
+            timings["planning_all_attempts"] = sum(p["wall_ms"] for p in rec.plans)
+            timings["planning_slowest_attempt"] = max(p["wall_ms"] for p in rec.plans)
         if ok_plans:
             timings["planning"] = ok_plans[-1]["wall_ms"]
             for stage, ms in ok_plans[-1]["timings_ms"].items():
@@ -790,7 +811,7 @@ def run_trial(
             offset_m=(float(request.offset_m[0]), float(request.offset_m[1])),
             yaw_rad=float(request.yaw_rad),
             objects=tuple(request.objects),
-            segmentation=None if frame is None else frame.get("segmentation"),
+            segmentation=trial.score_frame(rec.executed_stamp),
             centre_error_mm=None if frame is None else frame.get("centre_error_mm"),
             contact_centring_mm=float(np.mean(list(centring.values()))) if centring else None,
             contact_centring_per_finger_mm=centring,

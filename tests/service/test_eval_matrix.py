@@ -3,6 +3,7 @@ protocols they claim, and a run that resumes: the finished trials are kept, only
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -57,15 +58,27 @@ def test_a_torn_last_line_is_ignored_when_resuming(tmp_path: Path) -> None:
 def test_an_interrupted_run_resumes_with_only_the_missing_trials(tmp_path: Path) -> None:
     spec = TrialSpec("cylinder", "front", shake=False)
     cell = matrix.Cell("cyl", "table1", spec, trials=2)
-    # Trial 0 "finished before the interruption" (a marker no real trial writes).
-    kept = {"key": "cyl#0", "cell": "cyl", "table": "table1", "success": True, "marker": 1}
-    (tmp_path / "trials.jsonl").write_text(json.dumps(kept) + "\n")
+    digest = matrix.settings_digest(SETTINGS)
+    # Trial 0 "finished before the interruption" (a marker no real trial writes), under these
+    # settings; trial 1 finished under other settings (another --set): it must run again.
+    kept = {
+        "key": "cyl#0",
+        "cell": "cyl",
+        "table": "table1",
+        "spec": json.loads(json.dumps(dataclasses.asdict(cell.specs()[0]))),
+        "settings": digest,
+        "success": True,
+        "marker": 1,
+    }
+    stale = {**kept, "key": "cyl#1", "spec": {**kept["spec"], "seed": 1}, "settings": "other"}
+    (tmp_path / "trials.jsonl").write_text(json.dumps(kept) + "\n" + json.dumps(stale) + "\n")
     rows = matrix.run_matrix(SETTINGS, [cell], tmp_path, workers=1, progress=False)
     assert [r["key"] for r in rows] == ["cyl#0", "cyl#1"]
     assert rows[0] == kept  # not run again
     assert rows[1]["spec"]["seed"] == 1 and "marker" not in rows[1]
+    assert rows[1]["settings"] == digest
     lines = (tmp_path / "trials.jsonl").read_text().splitlines()
-    assert len(lines) == 2  # one new trial appended
+    assert len(lines) == 3  # one new trial appended
     # Everything done: a rerun starts no worker and changes nothing.
     again = matrix.run_matrix(SETTINGS, [cell], tmp_path, workers=1, progress=False)
     assert again == rows
