@@ -555,8 +555,8 @@ class OnlineTracker:
         (including braking to rest after a moving target) would leave the joint limits.
 
         The joints move time-synchronised (they arrive together) unless, from a moving state,
-        the synchronised profile would leave the joint limits: then each joint follows its own
-        time-optimal profile (`synchronized` tells which).
+        the synchronised profile would leave the joint limits or Ruckig cannot synchronise it:
+        then each joint follows its own time-optimal profile (`synchronized` tells which).
 
         A non-zero `v_target` is meant for streaming targets: if no new target comes before it
         is reached, the tracker brakes each joint to rest as fast as the limits allow (Ruckig
@@ -594,10 +594,13 @@ class OnlineTracker:
         inp.target_acceleration = self._zeros
         _tidy(inp)
         status = self._vet(inp)
-        if status == TrackerStatus.POSITION_LIMITS:
+        if status.is_error:
             # Retargeting a moving hand: Ruckig's synchronised profile may overshoot a joint
             # limit (seen: 0.25 rad) where each joint's own time-optimal profile does not
-            # (module docstring). Take that one: the joints arrive at different times.
+            # (module docstring), or its time synchronisation may fail outright on a state
+            # near a profile boundary ("error in step 2", seen: a grip update while four
+            # fingers decelerated at 21-23 rad/s^2). Take each joint's own profile then: the
+            # joints arrive at different times.
             inp.synchronization = Synchronization.No
             status = self._vet(inp)
         if status.is_error:

@@ -677,3 +677,36 @@ def test_a_target_within_round_off_of_a_resting_state_is_taken() -> None:
     assert tracker.set_target(np.clip(target, LO, HI)) == TrackerStatus.WORKING
     for _ in range(5):
         assert not tracker.step().is_error
+
+
+def test_a_grip_target_that_ruckig_cannot_synchronise_is_taken_unsynchronised() -> None:
+    """Seen in an evaluation trial: a grip update while four fingers decelerate hard toward
+    the object made Ruckig's time synchronisation fail ("error in step 2 in dof: 5 for t sync:
+    0.076337"); the update was refused, and the grasp replanned from a closed hand and gave up.
+    The state below is the logged one within round-off (Ruckig prints 16 digits; this draw
+    near it fails the same way). Each joint's own profile exists: it is taken."""
+    q = np.array([2.1506695926378702e-23, 1.9070530323580142, -3.490834533871787e-19,
+                  0.7919800300196825, 0.8494108592600093, 0.7949176844280563,
+                  0.7438941318041608])  # fmt: skip
+    v = np.array([0.0, 0.27241409929068033, 0.0, 0.8693254637039861, 0.8652019353657624,
+                  0.8740971664496046, 0.8740971664495899])  # fmt: skip
+    a = np.array([0.0, -3.993300352646634, 0.0, -21.209007972565768, -20.590829752883145,
+                  -22.90105455802729, -22.90105455802753])  # fmt: skip
+    target = np.array([2.150669592637872e-23, 1.9189, -3.490834533871785e-19,
+                       0.8142129999691738, 0.8716299669426562, 0.8171596254257014,
+                       0.766136072801805])  # fmt: skip
+    tracker = OnlineTracker(LIMITS, DT, LO, HI)
+    assert tracker.reset(np.clip(q, LO, HI)) == TrackerStatus.WORKING
+    inp = tracker._inp  # the state exactly, as Ruckig's own integration left it
+    inp.current_position, inp.current_velocity, inp.current_acceleration = (
+        q.tolist(),
+        v.tolist(),
+        a.tolist(),
+    )
+    goal = np.clip(target, LO, HI)
+    assert tracker.set_target(goal) == TrackerStatus.WORKING
+    assert not tracker.synchronized
+    for _ in range(400):
+        assert not tracker.step().is_error
+        assert np.all(tracker.q >= LO - 1e-9) and np.all(tracker.q <= HI + 1e-9)
+    np.testing.assert_allclose(tracker.q, goal, atol=1e-6)
