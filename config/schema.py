@@ -276,6 +276,7 @@ class GripSettings:
     press_rad: float = field(metadata=bounds(gt=0.0, le=1.5))
     slip_ticks: int = field(metadata=bounds(ge=1, le=1000))
     missed_tolerance_rad: float = field(metadata=bounds(gt=0.0, le=0.5))
+    reach_rad: float = field(metadata=bounds(gt=0.0, le=3.0))
     settled_speed_rad_s: float = field(metadata=bounds(gt=0.0, le=10.0))
     close_timeout_updates: int = field(metadata=bounds(ge=1, le=100000))
     min_fingers: int = field(metadata=bounds(ge=2, le=5))

@@ -5,8 +5,10 @@ The O7 (and the simulated servo) holds a position target under a torque / curren
 force is commanded as "a target past the contact, under the limit": the finger presses with
 the limit and moves no further. Per finger:
 
-- closing: its closing joint's target is the planned touch plus `press_rad`; the finger runs
-  until its contact signal c_i(t) reaches `contact_threshold_n` (the paper's c_thresh);
+- closing: its closing joint's target is the planned touch plus `reach_rad`; the finger runs
+  until its contact signal c_i(t) reaches `contact_threshold_n` (the paper's c_thresh). The
+  reach goes well past the plan: where the camera saw only the object's front, the plan's
+  touch lies on the deepest back the object could have, and the real one comes later;
 - holding: the target is re-anchored `press_rad` past where the finger measured its contact,
   so it keeps pressing there with the force limit; the fingers not in the plan stay open;
 - slip: a holding finger whose contact falls below half the threshold for `slip_ticks`
@@ -107,7 +109,7 @@ class GripController:
                 g.phase, g.force_n = Phase.CLOSING, float(force_n)
                 j = CLOSING_JOINT[f]
                 self._targets[j] = min(
-                    self._targets[j] + self.settings.press_rad, self.joint_upper[j]
+                    self._targets[j] + self.settings.reach_rad, self.joint_upper[j]
                 )
 
     def resume(self, state: HandState, force_n: float) -> tuple[str, ...]:

@@ -45,7 +45,7 @@ def test_closing_aims_past_the_planned_touch_with_the_force_limit() -> None:
     for f in FINGERS:
         j = CLOSING_JOINT[f]
         if f in USED:
-            assert out.targets_rad[j] == pytest.approx(min(Q_GRASP[j] + GRIP.press_rad, HI[j]))
+            assert out.targets_rad[j] == pytest.approx(min(Q_GRASP[j] + GRIP.reach_rad, HI[j]))
             assert out.force_n[FINGERS.index(f)] == FORCE
         else:
             assert out.targets_rad[j] == pytest.approx(Q_GRASP[j])  # left as planned (open)
@@ -173,6 +173,6 @@ def test_too_few_fingers_or_a_closing_that_never_ends_fails() -> None:
     g = closing()
     q = Q_GRASP.copy()
     for f in USED:
-        q[CLOSING_JOINT[f]] = min(Q_GRASP[CLOSING_JOINT[f]] + GRIP.press_rad, HI[CLOSING_JOINT[f]])
+        q[CLOSING_JOINT[f]] = min(Q_GRASP[CLOSING_JOINT[f]] + GRIP.reach_rad, HI[CLOSING_JOINT[f]])
     out = g.update(state(q, contact=(0, 0, 0, 0, 0)))  # everything closed on air
     assert not out.holding and out.failed == "contact on no finger only"
