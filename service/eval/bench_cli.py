@@ -44,6 +44,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--out", type=Path, default=Path("out/eval"), help="grasp: output folder")
     g.add_argument("--workers", type=int, default=None, help="grasp: parallel trials (cores)")
+    g.add_argument(
+        "--report-only",
+        action="store_true",
+        help="grasp: run no trial; write the report from the trials DIR/trials.jsonl holds "
+        "(an interrupted run's, say)",
+    )
 
 
 def _git() -> str:
@@ -88,15 +94,22 @@ def run(args: argparse.Namespace, settings: GraspdSettings) -> int:
         )
         if c.table in parts
     ]
-    rows = matrix.run_matrix(
-        settings,
-        cells,
-        out,
-        config=None if args.config is None else str(args.config),
-        overrides=args.overrides,
-        workers=args.workers,
-        progress=not args.json,
-    )
+    if args.report_only:
+        done = matrix.load_done(out / "trials.jsonl")
+        keys = [matrix.trial_key(c.name, s.seed) for c in cells for s in c.specs()]
+        rows = [done[k] for k in keys if k in done]
+        if not args.json:
+            print(f"report only: {len(rows)} of {len(keys)} trials finished", file=sys.stderr)
+    else:
+        rows = matrix.run_matrix(
+            settings,
+            cells,
+            out,
+            config=None if args.config is None else str(args.config),
+            overrides=args.overrides,
+            workers=args.workers,
+            progress=not args.json,
+        )
     detection = None
     det_path = out / "detection.json"
     if "detection" in parts:
@@ -114,10 +127,11 @@ def run(args: argparse.Namespace, settings: GraspdSettings) -> int:
     command = "graspd bench grasp " + shlex.join(
         sys.argv[3:] if sys.argv[1:3] == ["bench", "grasp"] else []
     )
+    total = sum(c.trials for c in cells)
     header = [
-        f"Commit {_git()}, {time.strftime('%Y-%m-%d')}; {len(rows)} trials; this run "
-        f"{(time.monotonic() - t0) / 60:.1f} min (trials finished earlier are kept and not "
-        "re-run).",
+        f"Commit {_git()}, {time.strftime('%Y-%m-%d')}; {len(rows)} of {total} trials finished; "
+        f"this run {(time.monotonic() - t0) / 60:.1f} min (trials finished earlier are kept "
+        "and not re-run).",
     ]
     path = report.build_report(rows, detection, out, command.strip(), header, settings.eval)
     summary = report.cell_summary(rows)

@@ -104,3 +104,15 @@ def test_trial_cli_success_json_and_bad_input(graspd_bin: Path) -> None:
 def test_bench_grasp_refuses_unknown_parts(graspd_bin: Path, tmp_path: Path) -> None:
     out = run(graspd_bin, "bench", "grasp", "--parts", "table9", "--out", str(tmp_path))
     assert out.returncode == 2 and "unknown parts" in out.stderr
+
+
+def test_bench_grasp_report_only_runs_no_trial(graspd_bin: Path, tmp_path: Path) -> None:
+    row = {"key": "cylinder/fixed/offsets#0", "cell": "cylinder/fixed/offsets"}
+    row |= {"table": "table2", "success": True, "grade": "held", "timings_ms": {}}
+    (tmp_path / "trials.jsonl").write_text(json.dumps(row) + "\n")
+    args = ("bench", "grasp", "--parts", "table2", "--table2-trials", "3", "--report-only")
+    out = run(graspd_bin, *args, "--out", str(tmp_path))
+    assert out.returncode == 0, out.stderr
+    assert "report only: 1 of 6 trials finished" in out.stderr
+    assert "1 of 6 trials finished" in (tmp_path / "report.md").read_text()
+    assert len((tmp_path / "trials.jsonl").read_text().splitlines()) == 1  # nothing ran
