@@ -283,6 +283,7 @@ class _Trial:
         self.psettings = settings.for_perception()
         self.control_events: list[ControlEvent] = []
         self.recent: dict[int, tuple[Any, np.ndarray, Any]] = {}
+        self.pinned: tuple[Any, np.ndarray, Any] | None = None  # the executed plan's frame
         self.pending_plan: tuple[int, Any] | None = None
         self.wrist_path: list[np.ndarray] = []
         self.wrist_attempt = 0
@@ -404,6 +405,9 @@ class _Trial:
         if result.ok:
             self.rec.executed = result
             self.rec.executed_stamp = int(scene.stamp_ns)
+            # Pinned: the kept frames roll over (8 of them, 1.6 s at 5 Hz) before the grasp
+            # ends, and this is the one the trial is scored on.
+            self.pinned = self.recent.get(int(scene.stamp_ns))
             self.rec.plan_world_T_hand = self.world.wrist_pose()
             if self.rec.plan_v is None:
                 self.rec.plan_v = self._virtual()
@@ -667,6 +671,9 @@ class _Trial:
     def score_frame(self, stamp: int | None) -> dict[str, float] | None:
         """Segmentation precision, recall and IoU of a kept frame (None if not kept)."""
         kept = self.recent.get(stamp) if stamp is not None else None
+        pinned = self.pinned
+        if kept is None and pinned is not None and int(pinned[0].scene.stamp_ns) == stamp:
+            kept = pinned
         if kept is None:
             return None
         result, truth_mask, frame = kept

@@ -74,6 +74,7 @@ def test_seeded_trials_of_each_kind_succeed(spec: TrialSpec, standing_z: float) 
         assert result.grade == "shaken"
     if spec.wrist == "planned":
         assert result.plan["wrist"] == "planned"
+    # Scored on the frame the executed plan used, however long the grasp took after it.
     assert result.segmentation is not None and result.segmentation["iou"] > 0.9
 
 
