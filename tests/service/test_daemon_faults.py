@@ -57,6 +57,14 @@ def _never_opened(client, n: int, tol: float = 1e-3) -> None:
     assert np.all(np.diff(t, axis=0) >= -tol), np.diff(t, axis=0).min()
 
 
+def _settled(client) -> None:
+    """Holding is declared once the fingers rest on the object; the commanded joints finish
+    their re-anchoring a moment later (a finger that reached past its felt contact has its
+    command brought back to `grip.press_rad` past it, still pressing under the force limit).
+    The fault tests watch the commands from then on."""
+    time.sleep(1.0)
+
+
 def _event(client, n: int, what, timeout_s: float = GRASP_S) -> dict:
     return client.wait_event(what, timeout_s, n)
 
@@ -68,6 +76,7 @@ def _status(client) -> dict:
 def test_killing_the_perception_worker_while_holding_keeps_the_grip(daemon) -> None:
     c = daemon.client
     grasp_and_hold(c, "f-perc")
+    _settled(c)
     pid = _status(c)["processes"]["perception"]
     n_ev, n_st = len(c.events), len(c.states)
     os.kill(pid, signal.SIGKILL)
@@ -123,6 +132,7 @@ def test_a_hung_planner_is_late_replaced_and_the_grasp_still_holds(daemon) -> No
 def test_killing_the_simulator_is_a_fault_that_holds_and_waits_for_stop(daemon) -> None:
     c = daemon.client
     grasp_and_hold(c, "f-sim")
+    _settled(c)
     sim = _status(c)["processes"]["simulator"]
     n_ev, n_st = len(c.events), len(c.states)
     os.kill(sim, signal.SIGKILL)
