@@ -143,15 +143,24 @@ def run(
     return rows, notes
 
 
-def _time_ik(model, plan, ps, add) -> None:
-    """DLS IK for each touching finger's planned tip, from the pre-shape (eq. 16)."""
+def ik_solve_ms(model, plan, ps) -> dict[str, float]:
+    """Per touching finger, the time (ms) of DLS IK re-solved from the pre-shape to the
+    plan's fingertip (eq. 16): the paper's "IK solve time per finger" (the planner's own IK
+    runs inside its finger jobs, untimed on its own)."""
     from planning import ik
 
+    out = {}
     for f, fp in plan.fingers.items():
         if not fp.touching:
             continue
         tip = np.asarray(model.frame_position(plan.q_grasp, model.fingers[f].tip_frame))
         t0 = time.perf_counter()
         ik.solve_finger(model, f, tip, plan.q_preshape, ps.params.ik, budget_ms=ps.budgets.ik_ms)
+        out[f] = (time.perf_counter() - t0) * 1e3
+    return out
+
+
+def _time_ik(model, plan, ps, add) -> None:
+    for f, ms in ik_solve_ms(model, plan, ps).items():
         kind = "thumb" if f == "thumb" else "curl finger"
-        add(f"IK per finger ({kind})", (time.perf_counter() - t0) * 1e3)
+        add(f"IK per finger ({kind})", ms)

@@ -156,7 +156,6 @@ def _init(config: str | None, overrides: tuple[str, ...]) -> None:
     from config import load_settings
 
     _SETTINGS = load_settings(config, overrides)
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 def _run_one(cell: str, table: str, spec: dict[str, Any], frames_dir: str | None) -> dict[str, Any]:

@@ -727,19 +727,10 @@ def _centroids(contacts: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, 
 
 
 def _ik_ms(model, plan, settings: GraspdSettings) -> float | None:
-    """DLS IK per touching finger, re-solved from the pre-shape to the planned fingertip (the
-    paper's "IK solve time per finger"; the planner's own IK runs inside its finger jobs)."""
-    from planning import ik
+    """The mean DLS IK time per touching finger (`service.bench.planning_bench.ik_solve_ms`)."""
+    from service.bench.planning_bench import ik_solve_ms
 
-    ps = settings.for_planning()
-    times = []
-    for f, fp in plan.fingers.items():
-        if not fp.touching:
-            continue
-        tip = np.asarray(model.frame_position(plan.q_grasp, model.fingers[f].tip_frame))
-        t0 = time.perf_counter()
-        ik.solve_finger(model, f, tip, plan.q_preshape, ps.params.ik, budget_ms=ps.budgets.ik_ms)
-        times.append((time.perf_counter() - t0) * 1e3)
+    times = list(ik_solve_ms(model, plan, settings.for_planning()).values())
     return float(np.mean(times)) if times else None
 
 
