@@ -5,13 +5,17 @@ joint targets to the hand.
 
 Safety, per tick (each a `ControlEvent` for the supervisor, once per onset):
 - no new hand state for `stale_state_ms` (the hand or its link is gone; judged on the loop's
-  clock, as the hand stamps its states on its own): hold; when states come again from a hand
-  that is not where it was last seen (a new device), hold it where it is measured;
+  clock, as the hand stamps its states on its own): hold. When states come again from a hand
+  that is not where it was last seen (a new device), hold it where it is measured. From the
+  same hand back in place, the joints of fingers in contact keep their command (still
+  pressing) and the others are held where they are measured: the command ran on unseen until
+  the stall was noticed, and the hand is not driven there blind;
 - a joint fault reported by the hand: hold;
 - tracking error: a joint whose finger has no contact (`grip.contact_threshold_n`) more than
-  `tracking_error_max_rad` (plus its commanded speed times `tracking_lag_s`, the lag of a servo
-  following a moving command) from its command: something the plan did not expect is in the
-  way: hold, and the supervisor replans;
+  `tracking_error_max_rad` from every command it was sent from `tracking_lag_s` before its
+  latest state arrived until now (a servo trails a moving command, and a state is a little
+  old when it arrives): something the plan did not expect is in the way: hold, and the
+  supervisor replans;
 - contact on a finger while a motion is contact-guarded (the approach to the pre-shape, which
   the plan keeps clear of the object): the object is not where the plan thought: hold, and the
   supervisor replans;
@@ -104,6 +108,43 @@ _JOINT_FINGER = np.array(
 )
 
 
+class _CommandHistory:
+    """The last `size` commands sent to the hand, with their times: a ring of preallocated
+    arrays. The span since a time is cached until a command is added or the time changes
+    (the check asks every tick of a 1 kHz loop; a command is sent every tenth)."""
+
+    def __init__(self, size: int, dof: int) -> None:
+        self._t = np.zeros(size, dtype=np.int64)
+        self._q = np.zeros((size, dof))
+        self._n = 0  # commands written so far (the ring's head is at n % size)
+        self._cached: tuple[int, int, np.ndarray, np.ndarray] | None = None
+
+    def clear(self) -> None:
+        self._n = 0
+        self._cached = None
+
+    def push(self, t_ns: int, q: np.ndarray) -> None:
+        k = self._n % len(self._t)
+        self._t[k] = t_ns
+        self._q[k] = q
+        self._n += 1
+
+    def span_since(self, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
+        """Per joint, the lowest and highest command sent since t_ns (+inf and -inf: none)."""
+        c = self._cached
+        if c is not None and c[0] == self._n and c[1] == t_ns:
+            return c[2], c[3]
+        m = min(self._n, len(self._t))
+        recent = self._q[:m][self._t[:m] >= t_ns]
+        if len(recent):
+            lo, hi = recent.min(axis=0), recent.max(axis=0)
+        else:
+            lo = np.full(self._q.shape[1], np.inf)
+            hi = np.full(self._q.shape[1], -np.inf)
+        self._cached = (self._n, t_ns, lo, hi)
+        return lo, hi
+
+
 class ControlLoop:
     """See the module docstring. `joint_lower` / `joint_upper`: the actuated joints' limits."""
 
@@ -125,7 +166,6 @@ class ControlLoop:
         self._decimation = max(1, round(c.rate_hz / c.hand_command_rate_hz))
         self._stale_ns = int(c.stale_state_ms * 1e6)
         self._track_max = c.tracking_error_max_rad
-        self._track_lag_s = c.tracking_lag_s
         self._contact_n = settings.grip.contact_threshold_n
         self._sched_fifo = c.sched_fifo
         self._fifo_priority = c.fifo_priority
@@ -147,6 +187,11 @@ class ControlLoop:
         self._last_stamp: int | None = None
         self._last_change_ns = 0
         self._last_positions = np.zeros(len(ACTUATED_JOINTS))  # measured when last seen
+        # The commands sent to the hand in the recent past, for the tracking check: as many
+        # as the lag window plus a stale spell can span.
+        self._lag_ns = int(c.tracking_lag_s * 1e9)
+        sent = c.hand_command_rate_hz * (c.tracking_lag_s + c.stale_state_ms * 1e-3)
+        self._recent = _CommandHistory(int(np.ceil(sent)) + 2, len(ACTUATED_JOINTS))
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.stats = TimingStats()
@@ -215,7 +260,23 @@ class ControlLoop:
         self.last_state = state
         self._last_stamp, self._last_change_ns = state.stamp_ns, self._clock_ns()
         self._last_positions = np.array(state.positions_rad, dtype=np.float64)
+        self._recent.clear()
         self._emit(EventKind.STARTED, f"holding the measured state (tracker: {status.name})")
+
+    def _reanchor(self, state: HandState) -> None:
+        """The same hand is back after a stall. Until the stall was noticed the command ran on
+        where the hand could not follow (a fast pre-shape moves a joint 0.6 rad in 200 ms), and
+        the hold then braked it there. Driving the hand to it now would finish a motion
+        nobody watched, and trip the tracking check while the hand caught up. The fingers in
+        contact keep their command: they press on what the hand holds."""
+        touching = state.contact_n[_JOINT_FINGER] >= self._contact_n
+        q = np.where(touching, self._tracker.q, state.positions_rad)
+        self._waypoints.clear()
+        self._moving = self._guard = False
+        self._tag = None
+        if self._tracker.reset(q).is_error:
+            self._tracker.reset(np.clip(q, self._lower, self._upper))
+        self._recent.clear()
 
     def tick(self) -> TrackerStatus:
         """One control period (see the module docstring). Never raises."""
@@ -246,8 +307,10 @@ class ControlLoop:
                 self.begin(state)
                 self._emit(EventKind.STATE_BACK, "rebased: the hand came back elsewhere")
             elif came_back:
+                self._reanchor(state)
                 self._emit(EventKind.STATE_BACK, "in place")
-        if now - self._last_change_ns > self._stale_ns:
+        stale = now - self._last_change_ns > self._stale_ns
+        if stale:
             age_ms = (now - self._last_change_ns) / 1e6
             self._fault(EventKind.STALE_STATE, f"no new hand state for {age_ms:.0f} ms")
         else:
@@ -258,7 +321,8 @@ class ControlLoop:
         else:
             self._clear(EventKind.HAND_FAULT)
         status = self._tracker.step()
-        self._check_tracking(state)
+        if not stale:  # a stale state is its own fault
+            self._check_tracking(state)
         if self._guard and self._moving:
             # Fingers already touching when the motion began (a replan from a grip) are not
             # news; any other finger's contact is.
@@ -275,7 +339,9 @@ class ControlLoop:
                 self._moving = False
                 self._emit(EventKind.TARGET_REACHED, "")
         if self._ticks % self._decimation == 0:
-            self._hand.command(np.array(self._tracker.q))
+            sent = np.array(self._tracker.q)
+            self._hand.command(sent)
+            self._recent.push(now, sent)
             if self._tag is not None:
                 tag, self._tag = self._tag, None
                 self._emit(EventKind.MOTION_STARTED, tag)
@@ -329,15 +395,22 @@ class ControlLoop:
         self._moving = True
 
     def _check_tracking(self, state: HandState) -> None:
-        # A servo following a moving command trails it by about its speed times the state's
-        # delay (link, servo response): the bound widens with the commanded speed by
-        # `tracking_lag_s`, so only an error beyond that lag is something in the way.
+        # A servo trails a moving command by up to `tracking_lag_s`, and keeps catching up a
+        # moment after the command stops; a state says where the hand was when it arrived.
+        # So a joint is judged against every command from the lag before its state arrived
+        # until now: only one further than `tracking_error_max_rad` from all of them is
+        # stopped by something. (Bounding the error by the command's speed now, as this
+        # did first, faulted a hand still catching up with a command that had just stopped:
+        # under load the simulated servo trailed the thumb's 3 rad/s swing by 0.5 rad.)
         if not self._track:
             return  # an opening motion (and the rest after it) until the next command
+        lo, hi = self._recent.span_since(self._last_change_ns - self._lag_ns)
+        now_q = self._tracker.q  # the command of this tick, not yet sent
+        lo, hi = np.minimum(lo, now_q), np.maximum(hi, now_q)
+        q = state.positions_rad
+        err = np.maximum(np.maximum(lo - q, q - hi), 0.0)
         free = state.contact_n[_JOINT_FINGER] < self._contact_n
-        err = np.abs(state.positions_rad - self._tracker.q)
-        bound = self._track_max + np.abs(self._tracker.v) * self._track_lag_s
-        bad = np.flatnonzero(free & (err > bound))
+        bad = np.flatnonzero(free & (err > self._track_max))
         if len(bad):
             self._fault(
                 EventKind.TRACKING_ERROR,

@@ -50,9 +50,12 @@ class FakeHand(Hand):
         self.contact = np.zeros(5)
         self.faults = (JointFault.NONE,) * 7
         self.frozen_at: int | None = None
+        self.stalled = False
 
     def command(self, positions_rad: np.ndarray) -> None:
         self.commands.append(np.array(positions_rad))
+        if self.stalled:
+            return  # a stalled simulator (or link): the commands go nowhere, the hand stays
         self.q = np.array(positions_rad, dtype=float)
         for j, v in self.blocked.items():
             self.q[j] = v
@@ -390,3 +393,114 @@ def test_a_hand_lagging_its_command_that_stalls_comes_back_in_place() -> None:
     (back,) = [e for e in events if e.kind == EventKind.STATE_BACK]
     assert back.detail == "in place"
     assert np.allclose(loop.commanded, press, atol=1e-9)  # still pressing
+
+
+def test_a_stall_in_mid_motion_holds_the_hand_where_it_is_when_it_comes_back() -> None:
+    """The simulator stalls while the hand moves fast: the command runs on unseen until the
+    stall is noticed. Back in place, the moving joints are held where the hand is (not driven
+    blind to where the command got), the finger in contact keeps pressing, and the hand's lag
+    behind a command it never saw is no tracking error. (A CI run's daemon faulted this way.)"""
+    loop, hand, clock, events = make(LO.copy())
+    j = ACTUATED_JOINTS.index("index_mcp_pitch")
+    hand.blocked = {j: float(LO[j] + 0.2 * (HI[j] - LO[j]))}  # pressing on an object
+    hand.contact[1] = 5.0
+    loop.set_target(HI.copy())
+    run(loop, clock, 40)  # under way, fast
+    hand.stalled, hand.frozen_at = True, clock()
+    seen = hand.q.copy()
+    run(loop, clock, int(SETTINGS.control.stale_state_ms) + 300)  # the hold has braked
+    ran_ahead = np.abs(loop.commanded - seen)
+    ran_ahead[j] = 0.0
+    assert ran_ahead.max() > SETTINGS.control.tracking_error_max_rad  # the staged condition
+    pressed = loop.commanded[j]
+    hand.stalled, hand.frozen_at = False, None
+    run(loop, clock, 300)
+    kinds = [e.kind for e in events]
+    assert EventKind.STALE_STATE in kinds and EventKind.TRACKING_ERROR not in kinds
+    (back,) = [e for e in events if e.kind == EventKind.STATE_BACK]
+    assert back.detail == "in place"
+    free = np.arange(len(ACTUATED_JOINTS)) != j
+    assert np.allclose(loop.commanded[free], seen[free], atol=1e-9)
+    assert loop.commanded[j] == pytest.approx(pressed)  # still pressing
+    assert EventKind.TARGET_REACHED not in kinds  # the motion ended at the stall
+
+
+class ServoHand(FakeHand):
+    """A servo that moves toward its latest command no faster than the actuators' speed
+    limit (the simulated hand's), so a hand that fell behind a command cruising at that
+    speed stays behind until the command slows."""
+
+    def command(self, positions_rad: np.ndarray) -> None:
+        self.commands.append(np.array(positions_rad))
+        if self.stalled:
+            return
+        step = SETTINGS.actuators.max_velocity_rad_s / SETTINGS.control.hand_command_rate_hz
+        self.q = self.q + np.clip(np.asarray(positions_rad) - self.q, -step, step)
+        for j, v in self.blocked.items():
+            self.q[j] = v
+
+
+def test_a_servo_catching_up_after_a_hiccup_is_no_tracking_error() -> None:
+    """The servo (a loaded simulator) stops for 150 ms, under `stale_state_ms`, while the
+    thumb swings at full speed. It then trails the command by 0.45 rad, and as the command
+    slows to a stop it is still catching up (the old bound, 0.25 rad plus the speed now times
+    `tracking_lag_s`, faulted it: a CI run's daemon did so). It is where the command was a
+    moment ago and gets there. Blocked, it is an error."""
+    clock = FakeClock()
+    hand = ServoHand(clock, LO.copy())
+    events: list = []
+    loop = ControlLoop(hand, SETTINGS, LO, HI, on_event=events.append, clock_ns=clock)
+    loop.begin(hand.state())
+    j = ACTUATED_JOINTS.index("thumb_cmc_yaw")
+    goal = LO.copy()
+    goal[j] = HI[j]
+    loop.set_target(goal)
+    run(loop, clock, 250)  # at full speed
+    hand.stalled, hand.frozen_at = True, clock()
+    run(loop, clock, 150)
+    hand.stalled, hand.frozen_at = False, None
+    worst = 0.0
+    for _ in range(1000):
+        loop.tick()
+        clock.advance()
+        worst = max(worst, abs(loop.commanded[j] - hand.q[j]))
+    assert worst > 0.4  # the staged condition: far behind, for a while
+    kinds = [e.kind for e in events]
+    assert EventKind.TRACKING_ERROR not in kinds and EventKind.STALE_STATE not in kinds
+    assert EventKind.TARGET_REACHED in kinds
+    assert hand.q[j] == pytest.approx(goal[j])
+    hand.blocked = {j: float(hand.q[j])}  # now something holds the thumb where it is
+    loop.set_target(LO.copy())
+    run(loop, clock, 1000)
+    assert EventKind.TRACKING_ERROR in [e.kind for e in events]
+
+
+def test_a_state_late_by_less_than_the_stale_bound_is_judged_against_its_own_time() -> None:
+    """States stop for 180 ms (under `stale_state_ms`) as a fast motion comes to rest: the
+    last one is far behind the command by then, but it was where the command was when it
+    arrived. (The old bound shrank with the command's speed, and faulted it.)"""
+
+    def swing(freeze: range | None):
+        loop, hand, clock, events = make(LO.copy())
+        j = ACTUATED_JOINTS.index("thumb_cmc_yaw")
+        goal = LO.copy()
+        goal[j] = HI[j]
+        loop.set_target(goal)
+        rest, far = None, 0.0
+        for k in range(2000):
+            if freeze is not None and k == freeze.start:
+                hand.stalled, hand.frozen_at = True, clock()
+            if freeze is not None and k == freeze.stop:
+                hand.stalled, hand.frozen_at = False, None
+            loop.tick()
+            clock.advance()
+            far = max(far, abs(loop.commanded[j] - hand.q[j]))
+            if rest is None and abs(loop.commanded[j] - goal[j]) < 1e-9:
+                rest = k
+        return rest, far, [e.kind for e in events]
+
+    rest, _, _ = swing(None)
+    _, far, kinds = swing(range(rest - 220, rest - 40))
+    assert far > SETTINGS.control.tracking_error_max_rad  # the staged condition
+    assert EventKind.TRACKING_ERROR not in kinds and EventKind.STALE_STATE not in kinds
+    assert EventKind.TARGET_REACHED in kinds
