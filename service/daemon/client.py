@@ -15,7 +15,7 @@ import threading
 import time
 import uuid
 from collections.abc import Callable, Sequence
-from typing import IO, Any
+from typing import IO, Any, overload
 
 import numpy as np
 import zenoh
@@ -27,6 +27,53 @@ def free_endpoint() -> str:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+class RollingLog(Sequence[Any]):
+    """An append-only record that keeps only its newest `keep` items (or all, `keep=None`)
+    but counts and indexes them as if it kept everything: `len()` is the number ever
+    recorded, so a bookmark taken as `n = len(log)` marks the same item however many come
+    after it (a plain list trimmed at its front shifts them: a test watching the states since
+    `n` saw only the newest few once 2000 had arrived). Items older than the kept ones are
+    gone: a slice from before them starts at the oldest kept. Thread-safe."""
+
+    def __init__(self, keep: int | None = None) -> None:
+        self._keep = keep
+        self._items: list[Any] = []
+        self._dropped = 0
+        self._lock = threading.Lock()
+
+    def append(self, item: Any) -> None:
+        with self._lock:
+            self._items.append(item)
+            if self._keep is not None and len(self._items) > 2 * self._keep:
+                cut = len(self._items) - self._keep  # trimmed in chunks: appends stay O(1)
+                del self._items[:cut]
+                self._dropped += cut
+
+    def __len__(self) -> int:
+        with self._lock:
+            return self._dropped + len(self._items)
+
+    @overload
+    def __getitem__(self, index: int) -> Any: ...
+    @overload
+    def __getitem__(self, index: slice) -> list[Any]: ...
+    def __getitem__(self, index: int | slice) -> Any:
+        with self._lock:
+            total = self._dropped + len(self._items)
+            if isinstance(index, slice):
+                start, stop, step = index.indices(total)
+                if step != 1:
+                    raise ValueError("a RollingLog slices with step 1 only")
+                lo = max(start - self._dropped, 0)
+                return self._items[lo : max(stop - self._dropped, lo)]
+            i = index + total if index < 0 else index
+            if not 0 <= i < total:
+                raise IndexError(f"index {index} of a log of {total}")
+            if i < self._dropped:
+                raise IndexError(f"item {index} is no longer kept (the oldest is {self._dropped})")
+            return self._items[i - self._dropped]
 
 
 class DaemonClient:
@@ -54,16 +101,18 @@ class DaemonClient:
                 time.sleep(0.2)
         self._cond = threading.Condition()
         self.events: list[dict[str, Any]] = []
-        self.states: list[dict[str, Any]] = []
-        self.telemetry: list[dict[str, Any]] = []
-        self.sim_status: list[dict[str, Any]] = []
+        # The streams keep their newest samples (the state comes at 50 Hz for hours), indexed
+        # as if they kept all: `n = len(client.states)` stays a valid bookmark.
+        self.states = RollingLog(keep=6000)
+        self.telemetry = RollingLog(keep=1000)
+        self.sim_status = RollingLog(keep=100)
         self._subs = [
             self.z.declare_subscriber(f"{self.base}/events", self._recorder(self.events)),
-            self.z.declare_subscriber(f"{self.base}/state", self._recorder(self.states, 2000)),
+            self.z.declare_subscriber(f"{self.base}/state", self._recorder(self.states)),
             self.z.declare_subscriber(
-                f"{self.base}/telemetry/timing", self._recorder(self.telemetry, 1000)
+                f"{self.base}/telemetry/timing", self._recorder(self.telemetry)
             ),
-            self.z.declare_subscriber(self.keys.sim_status, self._recorder(self.sim_status, 100)),
+            self.z.declare_subscriber(self.keys.sim_status, self._recorder(self.sim_status)),
         ]
         self._wrist_pub = self.z.declare_publisher(self.keys.wrist_command)
         self._wrist_pose: np.ndarray | None = None
@@ -80,7 +129,7 @@ class DaemonClient:
         """The simulated wrist's world_T_hand, as the simulator publishes it."""
         return self.wait_for(lambda: self._wrist_pose, timeout_s)
 
-    def _recorder(self, into: list, keep: int | None = None) -> Callable[[zenoh.Sample], None]:
+    def _recorder(self, into: list | RollingLog) -> Callable[[zenoh.Sample], None]:
         def record(sample: zenoh.Sample) -> None:
             try:
                 value = json.loads(sample.payload.to_bytes())
@@ -88,8 +137,6 @@ class DaemonClient:
                 return
             with self._cond:
                 into.append(value)
-                if keep is not None and len(into) > keep:
-                    del into[: len(into) - keep]
                 self._cond.notify_all()
 
         return record
