@@ -129,6 +129,33 @@ def test_a_hung_planner_is_late_replaced_and_the_grasp_still_holds(daemon) -> No
     release(c, "f-hung-release")
 
 
+def test_a_simulator_stalled_in_mid_approach_recovers_and_the_grasp_holds(daemon) -> None:
+    """A stall longer than `stale_state_ms` while the hand pre-shapes (a CI machine's stall
+    did this): a fault that clears itself when the same hand is back, then a new plan from
+    where the hand stopped, and the grasp holds. The command that ran on unseen during the
+    stall is not chased: no tracking error."""
+    c = daemon.client
+    sim = _status(c)["processes"]["simulator"]
+    n = len(c.events)
+    assert c.grasp(id="f-stall")["ok"]
+    _event(c, n, lambda e: e.get("id") == "f-stall" and e["event"] == "first_command")
+    os.kill(sim, signal.SIGSTOP)
+    try:
+        time.sleep(2 * SETTINGS.control.stale_state_ms / 1e3)
+    finally:
+        os.kill(sim, signal.SIGCONT)
+    end = _event(c, n, lambda e: e.get("id") == "f-stall" and e["event"] in ("holding", "gave_up"))
+    seen = "; ".join(
+        f"{e['event']} {e.get('detail') or e.get('reason') or e.get('why') or ''}"
+        for e in c.events[n:]
+    )
+    assert end["event"] == "holding", seen
+    faults = [e["detail"] for e in c.events[n:] if e["event"] == "fault"]
+    assert faults and all(f.startswith("stale_state") for f in faults), seen
+    assert any(e["event"] == "recovered" for e in c.events[n:]), seen
+    release(c, "f-stall-release")
+
+
 def test_killing_the_simulator_is_a_fault_that_holds_and_waits_for_stop(daemon) -> None:
     c = daemon.client
     grasp_and_hold(c, "f-sim")
