@@ -285,6 +285,7 @@ def perceive(
     )
     members = _absorb_fragments(members, cluster, vox.keys, radius_cells, p.min_object_points)
     members = _merge_smooth_pieces(members, cluster, vox, radius_cells, p)
+    members = _join_split_pieces(members, geo, vox, radius_cells, p)
     rest = segment.components(vox.keys, radius_cells, allowed=~members)
     rest_sizes = np.bincount(rest[rest >= 0]) if np.any(rest >= 0) else np.zeros(0, int)
     obstacle_labels = [r for r in np.argsort(-rest_sizes) if rest_sizes[r] >= p.min_object_points]
@@ -708,4 +709,46 @@ def _merge_smooth_pieces(
             break
     out = members.copy()
     out[idx] = merged
+    return out
+
+
+def _join_split_pieces(
+    members: np.ndarray, geo: np.ndarray, vox: pre.VoxelCloud, radius_cells: int, p
+) -> np.ndarray:
+    """Join to the target the other spatial clusters that come within `split_gap_m` of it in
+    its colour: pieces of the same object that a gap split off (a depth edge the bilateral
+    filter pulled open where a face is seen edge-on, a strip the hand mask cut out next to a
+    finger). Each piece joins as far as the colour test takes it from its voxel nearest the
+    target, as long as the whole stays within the largest object size; a second round takes
+    the pieces beyond those. Touching objects of other colours stay apart, as in the target's
+    own cluster."""
+    from scipy.spatial import cKDTree
+
+    if p.split_gap_m <= 0 or not members.any():
+        return members
+    chroma = segment.chromaticity(vox.colour)
+    ref = chroma[members].mean(axis=0)
+    out = members.copy()
+    for _ in range(2):
+        own = np.isin(geo, np.unique(geo[out]))
+        idx = np.flatnonzero(~own)
+        if len(idx) == 0:
+            break
+        d, _ = cKDTree(vox.hand[out]).query(vox.hand[idx], distance_upper_bound=p.split_gap_m)
+        near, d = idx[np.isfinite(d)], d[np.isfinite(d)]
+        same = np.linalg.norm(chroma[near] - ref, axis=1) <= p.region_colour_threshold
+        near, d = near[same], d[same]
+        changed = False
+        for label in np.unique(geo[near]):
+            at = geo[near] == label
+            seed = int(near[at][np.argmin(d[at])])
+            piece = segment.seeded_region_grow(
+                vox.keys, vox.colour, seed, radius_cells, p.region_colour_threshold, geo == label
+            )
+            grown = out | piece
+            if np.linalg.norm(np.ptp(vox.hand[grown], axis=0)) > p.max_object_extent_m:
+                continue
+            out, changed = grown, True
+        if not changed:
+            break
     return out

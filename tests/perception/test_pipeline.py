@@ -98,6 +98,51 @@ def test_touching_objects_of_different_colours_stay_apart(settings) -> None:
     assert np.count_nonzero(target & (shot.mask == cube["label"])) < 0.02 * target.sum()
 
 
+# Two frames of the detection benchmark's committed run, each detected as one face of the
+# object (IoU 0.19 and 0.13): a gap split the object into two spatial clusters and the seed,
+# nearest the grasp centre, fell on the smaller. The block's gap is a depth edge that the
+# bilateral filter pulled open where its side is seen edge-on (in the noisy EGL frame); the
+# cube's is the strip the hand mask cut out next to the thumb.
+@pytest.mark.parametrize(
+    ("obj", "offset", "yaw", "seed", "camera", "noise"),
+    [
+        ("block", (0.0010649, -0.0034080), -0.4252215, 1, "front", True),
+        ("cube", (0.0108221, -0.0107110), -1.8763004, 2, "wrist", False),
+    ],
+)
+def test_an_object_split_by_a_narrow_gap_is_one_target(
+    settings, obj, offset, yaw, seed, camera, noise
+) -> None:
+    request = SceneRequest(objects=(obj,), offset_m=(*offset, 0.0), yaw_rad=yaw, seed=seed)
+    world, _ = build_scene(settings, request, "egl")
+    with world:
+        world.step(2)
+        shot = snapshot.take(world, camera, noise=noise, seed=seed)
+    result = run(settings, shot)
+    assert result.scene.found, result.scene.reason
+    assert score(result, shot, shot.truth["objects"][0]["label"]).iou >= 0.95
+
+
+def test_objects_of_one_colour_apart_are_not_joined(settings) -> None:
+    """Joining pieces across a gap stops at `split_gap_m`: two cubes of one colour 2.5 cm
+    apart stay two objects."""
+    from sim.objects import resolve
+
+    world, _ = build_scene(settings, SceneRequest(objects=("cube",)), "tiny")
+    with world:
+        world.add_object(resolve("cube"), (0.0, -0.075))  # 5 cm cubes: a 2.5 cm gap
+        world.step(300)
+        shot = snapshot.take(world, "fixed")
+    assert settings.perception.split_gap_m < 0.025
+    result = run(settings, shot)
+    assert result.scene.found
+    first, second = shot.truth["objects"][0], shot.truth["objects"][1]
+    assert score(result, shot, first["label"]).iou >= 0.9
+    k = shot.frame.intrinsics
+    target = result.target_mask(k.width, k.height)
+    assert np.count_nonzero(target & (shot.mask == second["label"])) == 0
+
+
 def test_separate_objects_make_separate_clusters_and_the_seed_picks(settings) -> None:
     from sim.objects import resolve
 
