@@ -8,6 +8,7 @@ import shlex
 import subprocess
 import sys
 import time
+from fnmatch import fnmatch
 from pathlib import Path
 
 from config import GraspdSettings
@@ -41,6 +42,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--parts",
         default=",".join(PARTS),
         help=f"grasp: which parts, comma-separated (default all: {','.join(PARTS)})",
+    )
+    g.add_argument(
+        "--cells",
+        default="",
+        help="grasp: only the cells whose names match these shell patterns, comma-separated "
+        "(say 'block/front/*,*/clutter*'; the names are in docs/evaluation.md)",
     )
     g.add_argument("--out", type=Path, default=Path("out/eval"), help="grasp: output folder")
     g.add_argument("--workers", type=int, default=None, help="grasp: parallel trials (cores)")
@@ -79,6 +86,7 @@ def run(args: argparse.Namespace, settings: GraspdSettings) -> int:
         if value is not None and value < 1:
             print(f"graspd bench grasp: --{name.replace('_', '-')} must be >= 1", file=sys.stderr)
             return 2
+    patterns = [g.strip() for g in args.cells.split(",") if g.strip()]
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
@@ -92,8 +100,14 @@ def run(args: argparse.Namespace, settings: GraspdSettings) -> int:
             extended_trials=args.extended_trials,
             clutter_trials=args.clutter_trials,
         )
-        if c.table in parts
+        if c.table in parts and (not patterns or any(fnmatch(c.name, g) for g in patterns))
     ]
+    if patterns and not cells:
+        print(
+            f"graspd bench grasp: no cell of {', '.join(parts)} matches {args.cells!r}",
+            file=sys.stderr,
+        )
+        return 2
     if args.report_only:
         done = matrix.load_done(out / "trials.jsonl")
         keys = [matrix.trial_key(c.name, s.seed) for c in cells for s in c.specs()]

@@ -116,3 +116,19 @@ def test_bench_grasp_report_only_runs_no_trial(graspd_bin: Path, tmp_path: Path)
     assert "report only: 1 of 6 trials finished" in out.stderr
     assert "1 of 6 trials finished" in (tmp_path / "report.md").read_text()
     assert len((tmp_path / "trials.jsonl").read_text().splitlines()) == 1  # nothing ran
+
+
+def test_bench_grasp_runs_only_the_cells_asked_for(graspd_bin: Path, tmp_path: Path) -> None:
+    rows = [
+        {"key": f"{cell}#0", "cell": cell, "table": "table1", "success": True, "grade": "held"}
+        | {"timings_ms": {}}
+        for cell in ("block/front/none", "cylinder/front/none")
+    ]
+    (tmp_path / "trials.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    args = ("bench", "grasp", "--parts", "table1", "--trials", "2", "--report-only")
+    out = run(graspd_bin, *args, "--cells", "block/front/*", "--out", str(tmp_path))
+    assert out.returncode == 0, out.stderr
+    # block/front/none and block/front/realsense, 2 trials each; the cylinder's row is left out
+    assert "report only: 1 of 4 trials finished" in out.stderr
+    none = run(graspd_bin, *args, "--cells", "sphere/*", "--out", str(tmp_path))
+    assert none.returncode == 2 and "no cell of table1 matches" in none.stderr
