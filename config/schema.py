@@ -141,6 +141,8 @@ class PerceptionParams:
     plane_min_extent_m: float = field(metadata=bounds(gt=0.0, le=5.0))
     primitive_max_rms_m: float = field(metadata=bounds(gt=0.0, le=0.05))
     support_completion_max_m: float = field(metadata=bounds(ge=0.0, le=0.1))
+    seen_through_tolerance_m: float = field(metadata=bounds(gt=0.0, le=0.1))
+    seen_through_max_share: float = field(metadata=bounds(ge=0.0, le=1.0))
     seed: int = field(metadata=bounds(ge=0))
     normal_radius_m: float = field(metadata=bounds(gt=0.0, le=0.1))
     normal_max_neighbours: int = field(metadata=bounds(ge=3, le=200))

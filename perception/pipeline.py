@@ -327,7 +327,8 @@ def perceive(
         )
     obstacles = tuple(_cluster(vox.subset(rest == r), p.bvh_leaf_size) for r in obstacle_labels)
     clock.lap("clusters")
-    model = _object_model(tvox, hand_T_cam, plane, p, clock.lap)
+    seen_through = _SeenThrough(depth, roi, k, hand_T_cam, p.seen_through_tolerance_m)
+    model = _object_model(tvox, hand_T_cam, plane, p, clock.lap, seen_through)
     scene = SceneModel(
         model, plane, obstacles, hand_T_cam, frame.stamp_ns, None, "", clock.total(), k
     )
@@ -407,7 +408,12 @@ def _cluster(vox: pre.VoxelCloud, leaf_size: int) -> Cluster:
 
 
 def _object_model(
-    tvox: pre.VoxelCloud, hand_T_cam: np.ndarray, plane: Plane | None, p, lap: Callable[[str], None]
+    tvox: pre.VoxelCloud,
+    hand_T_cam: np.ndarray,
+    plane: Plane | None,
+    p,
+    lap: Callable[[str], None],
+    seen_through: _SeenThrough | None = None,
 ) -> ObjectModel:
     R, t = hand_T_cam[:3, :3], hand_T_cam[:3, 3]
     cluster = _cluster(tvox, p.bvh_leaf_size)
@@ -444,8 +450,15 @@ def _object_model(
     )
     if plane is not None:
         primitive = _stand_on_support(
-            primitive, up_hand, plane.offset - up_hand @ t, p.support_completion_max_m
+            primitive,
+            up_hand,
+            plane.offset - up_hand @ t,
+            p.support_completion_max_m,
+            view_hand,
+            seen_through,
+            p.seen_through_max_share,
         )
+        primitive = _round_if_extended(primitive, tvox.hand, up_hand)
     lap("shape")
     centre_hand = primitive.centre if primitive.kind != "none" else cluster.aabb_hand.centre
     centre_cam = R.T @ (centre_hand - t)
@@ -463,11 +476,95 @@ def _object_model(
     )
 
 
-def _stand_on_support(prim, up: np.ndarray, offset: float, max_gap_m: float):
+class _SeenThrough:
+    """Which points (hand frame) the camera saw through: a valid depth reading at the point's
+    pixel lies farther than the point by more than `tolerance_m`, so nothing stood there. A
+    nearer reading (the point is behind something) or none (a dropout) cannot tell."""
+
+    def __init__(
+        self,
+        depth: np.ndarray,
+        roi: tuple[int, int, int, int],
+        k,
+        hand_T_cam: np.ndarray,
+        tolerance_m: float,
+    ) -> None:
+        self._depth, self._roi, self._k = depth, roi, k
+        self._R, self._t = hand_T_cam[:3, :3], hand_T_cam[:3, 3]
+        self._tol = tolerance_m
+
+    def __call__(self, points_hand: np.ndarray) -> tuple[int, int]:
+        """(points that land in the image crop in front of the camera, of them seen through)."""
+        pc = (np.asarray(points_hand, dtype=float) - self._t) @ self._R
+        z = pc[:, 2]
+        front = z > 1e-3
+        pc, z = pc[front], z[front]
+        k, (v0, v1, u0, u1) = self._k, self._roi
+        u = np.round(k.fx * pc[:, 0] / z + k.cx).astype(np.int64)
+        v = np.round(k.fy * pc[:, 1] / z + k.cy).astype(np.int64)
+        inside = (u >= u0) & (u < u1) & (v >= v0) & (v < v1)
+        d = self._depth[v[inside] - v0, u[inside] - u0]
+        through = (d > 0) & (d > z[inside] + self._tol)
+        return int(inside.sum()), int(through.sum())
+
+
+# The extension is tested on a core of the primitive's cross-section: a fit to little more than
+# the top overestimates a cylinder's radius by a few millimetres (33 mm for 28), and the rim of
+# a column that wide sees the table beside the object.
+_CORE = 0.7
+
+
+def _extension_surface(prim, a: np.ndarray, bottom: np.ndarray, gap: float, view: np.ndarray):
+    """Points on the camera-facing side of the column the primitive would add below its
+    bottom, down to the support `gap` lower (ends left out: the table's band hides them),
+    taken on `_CORE` of its cross-section."""
+    drops = np.linspace(0.1, 0.9, 6) * gap
+    axes = np.asarray(prim.axes)
+    if prim.kind == "cylinder":
+        r = _CORE * float(prim.dims["radius_m"])
+        e1, e2 = shape._perp_basis(a)
+        th = np.linspace(0.0, 2.0 * np.pi, 36, endpoint=False)
+        radial = np.cos(th)[:, None] * e1 + np.sin(th)[:, None] * e2
+        pts = bottom - drops[:, None, None] * a + r * radial[None]
+        normals = np.broadcast_to(radial[None], pts.shape)
+    else:
+        j = int(np.argmax(np.abs(axes.T @ a)))
+        size = _CORE * np.asarray(prim.dims["size_m"], dtype=float)
+        sides = [i for i in range(3) if i != j]
+        w = np.linspace(-0.9, 0.9, 8)
+        faces, normals_l = [], []
+        for i, other in (sides, sides[::-1]):
+            for sign in (-1.0, 1.0):
+                n = sign * axes[:, i]
+                along = w[:, None] * axes[:, other] * size[other] / 2
+                faces.append(bottom + n * size[i] / 2 + along)
+                normals_l.append(np.broadcast_to(n, along.shape))
+        face = np.concatenate(faces)
+        pts = bottom - drops[:, None, None] * a + (face - bottom)[None]
+        normals = np.broadcast_to(np.concatenate(normals_l)[None], pts.shape)
+    pts, normals = pts.reshape(-1, 3), normals.reshape(-1, 3)
+    facing = np.einsum("ij,ij->i", normals, view - pts) > 0
+    return pts[facing]
+
+
+def _stand_on_support(
+    prim,
+    up: np.ndarray,
+    offset: float,
+    max_gap_m: float,
+    view: np.ndarray | None = None,
+    seen_through: Callable[[np.ndarray], tuple[int, int]] | None = None,
+    max_share: float = 0.15,
+):
     """Objects stand on the support: the plane under a cylinder or box hides its lowest few
     millimetres (they fall within the plane's inlier band), so a fit to what is seen stops
     short of the table. When the primitive's axis is vertical and its bottom floats at most
     `max_gap_m` above the plane, extend it down to the plane; its centre moves by half the gap.
+    A larger gap is what a steep view leaves: it sees the top and little of the sides (a
+    stereo camera drops a face seen edge-on: the fixed camera saw 2 cm of a 12 cm cylinder).
+    It is extended too when the camera cannot have seen the space it would fill: at most
+    `max_share` of the side surface it would add was seen through (`seen_through`, the depth
+    image). An object that really stands on something else, in view, keeps its height.
     `up` and `offset` are the plane in the hand frame (up . p + offset = 0)."""
     from dataclasses import replace
 
@@ -485,8 +582,14 @@ def _stand_on_support(prim, up: np.ndarray, offset: float, max_gap_m: float):
         return prim
     bottom = prim.centre - a * length / 2
     gap = float(up @ bottom + offset)
-    if not 0.0 < gap <= max_gap_m:
+    if gap <= 0.0:
         return prim
+    if gap > max_gap_m:
+        if view is None or seen_through is None:
+            return prim
+        landed, through = seen_through(_extension_surface(prim, a, bottom, gap, view))
+        if landed == 0 or through > max_share * landed:
+            return prim
     dims = dict(prim.dims)
     if prim.kind == "cylinder":
         dims["height_m"] = length + gap
@@ -494,7 +597,22 @@ def _stand_on_support(prim, up: np.ndarray, offset: float, max_gap_m: float):
         size = list(dims["size_m"])
         size[j] = length + gap
         dims["size_m"] = tuple(size)
+        if "size_observed" in dims:
+            seen = list(dims["size_observed"])
+            seen[j] = 0.0 if gap > max_gap_m else seen[j]  # the height is now a prior
+            dims["size_observed"] = tuple(seen)
     return replace(prim, centre=prim.centre - a * gap / 2, dims=dims)
+
+
+def _round_if_extended(prim, points: np.ndarray, up: np.ndarray):
+    """A box whose height the support completion supplied (its top seen, its sides barely) is
+    a cylinder when its top is round, as in `_complete_unseen`."""
+    if prim.kind != "box" or "size_observed" not in prim.dims:
+        return prim
+    vertical = int(np.argmax(np.abs(np.asarray(prim.axes).T @ up)))
+    if prim.dims["size_observed"][vertical] > 0:
+        return prim
+    return _as_cylinder_if_round(prim, points, vertical)
 
 
 def _reclaim(

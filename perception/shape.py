@@ -362,6 +362,7 @@ def fit_best(
             f.rms_m <= max_rms_m
             and _sizes_plausible(f, min_size_m, max_size_m)
             and _arc_deg(f, p) >= min_arc_deg
+            and _footprint_plausible(f, p)
             and (view is None or _behind_surface(f, p, view, behind_tolerance_m))
         )
 
@@ -1125,6 +1126,25 @@ def _sizes_plausible(f: Primitive, lo: float, hi: float) -> bool:
     else:
         sizes = list(dims["size_m"][dims["size_observed"] > 0.0])
     return all(lo <= s <= hi for s in sizes)
+
+
+# A cylinder's diameter over the widest extent of its points across its axis: a camera that
+# sees 90 deg of the circumference sees a chord of 0.71 diameters (ratio 1.41). A fit to a
+# flat cap and a sliver of side can make the cap a sliver of a far wider cylinder (67 mm radius
+# for a 28 mm cap, ratio 2.4).
+_MAX_DIAMETER_OVER_EXTENT = 1.5
+
+
+def _footprint_plausible(f: Primitive, p: np.ndarray) -> bool:
+    """A cylinder is no wider than `_MAX_DIAMETER_OVER_EXTENT` times its points' widest
+    extent across its axis (over four directions 45 deg apart). True for other kinds."""
+    if f.kind != "cylinder":
+        return True
+    local = (p - f.centre) @ f.axes[:, :2]
+    c = math.sqrt(0.5)
+    dirs = np.array([[1.0, 0.0], [0.0, 1.0], [c, c], [c, -c]])
+    extent = float(np.ptp(local @ dirs.T, axis=0).max())
+    return 2.0 * float(np.asarray(f.dims["radius_m"])) <= _MAX_DIAMETER_OVER_EXTENT * extent
 
 
 def _arc_deg(f: Primitive, p: np.ndarray) -> float:

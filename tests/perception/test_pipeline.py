@@ -278,3 +278,68 @@ def test_seed_pixels_off_the_object_or_the_image(settings, base_shot) -> None:
     assert r.scene.failure == PerceptionFailure.SEED_NOT_ON_OBJECT
     r = run(settings, base_shot, seed_pixel=(10_000, 3))
     assert r.scene.failure == PerceptionFailure.BAD_INPUT
+
+
+# Table 2 trials of the committed evaluation run that dropped the cylinder: seen steeply by
+# the fixed camera with the noise model, which drops its sides (seen edge-on), the fit had 2-3
+# cm of a 12 cm cylinder, and a 67 mm radius for its 28 mm cap; the centre was 44-65 mm off.
+@pytest.mark.parametrize("offset", [(0.0641, -0.0275), (0.06, 0.0)])
+def test_a_cylinder_seen_steeply_with_its_sides_dropped_stands_on_the_table(
+    settings, offset
+) -> None:
+    request = SceneRequest(objects=("cylinder",), offset_m=(*offset, 0.0), seed=3)
+    world, _ = build_scene(settings, request, "egl")
+    with world:
+        shot = snapshot.take(world, "fixed", noise=True, seed=3)
+    m = shot.mask == shot.truth["objects"][0]["label"]
+    assert np.count_nonzero(m & (shot.frame.depth_m > 0)) < 0.75 * m.sum()  # the staged case
+    result = run(settings, shot)
+    assert result.scene.found, result.scene.reason
+    t = result.scene.target
+    err = np.linalg.norm(t.centre_hand - np.asarray(shot.truth["objects"][0]["centre_hand"]))
+    assert err < 0.006, f"centre off by {err * 1e3:.1f} mm"
+    prim = t.primitive_hand
+    assert prim.kind == "cylinder"
+    assert prim.dims["height_m"] == pytest.approx(0.12, abs=0.005)
+    assert prim.dims["radius_m"] == pytest.approx(0.028, abs=0.006)
+
+
+def _floating_cylinder():
+    from perception.types import Primitive
+
+    # 3 cm of a 28 mm cylinder whose bottom floats 9 cm above the support (z = 0 here).
+    return Primitive(
+        "cylinder",
+        np.array([0.0, 0.0, 0.105]),
+        np.eye(3),
+        {"radius_m": 0.028, "height_m": 0.03},
+        0.0005,
+    )
+
+
+@pytest.mark.parametrize(("through", "extended"), [(0.0, True), (0.1, True), (0.5, False)])
+def test_the_support_completion_extends_only_what_the_camera_cannot_have_seen(
+    through: float, extended: bool
+) -> None:
+    """Beyond `support_completion_max_m` the column down to the table is added only when at
+    most `seen_through_max_share` of it was seen through (here a stub of the depth test)."""
+    from perception.pipeline import _stand_on_support
+
+    asked = []
+
+    def seen_through(points):
+        asked.append(points)
+        return len(points), round(through * len(points))
+
+    view = np.array([0.5, 0.0, 0.6])
+    out = _stand_on_support(
+        _floating_cylinder(), np.array([0.0, 0.0, 1.0]), 0.0, 0.015, view, seen_through, 0.15
+    )
+    (pts,) = asked
+    assert np.all(pts[:, 2] < 0.09) and np.all(pts[:, 2] > 0.0)  # the column below it
+    assert np.all((pts[:, :2] @ (view[:2] / np.linalg.norm(view[:2]))) > 0)  # facing the camera
+    if extended:
+        assert out.dims["height_m"] == pytest.approx(0.12)
+        assert out.centre[2] == pytest.approx(0.06)
+    else:
+        assert out.dims["height_m"] == pytest.approx(0.03)
