@@ -498,24 +498,22 @@ class GraspPlanner:
                 th = path_for(self._state, self._base_job, th, left, self._clock)
                 if th is None:
                     continue
-            fingers = dict(curl)
-            while tried < budget and len(fingers) >= tol.min_curl:
-                tried += 1
-                chosen: dict[str, Candidate | None] = {THUMB: th, **fingers}
-                for f in CURL_FINGERS:
-                    chosen.setdefault(f, None)
+            chosen: dict[str, Candidate | None] = {f: curl.get(f) for f in CURL_FINGERS}
+            chosen[THUMB] = th
+
+            def check(c: Mapping[str, Candidate | None]) -> tuple[str | None, _Choice | None]:
                 sources = {
-                    f: ("fallback" if f in fallback_fingers else "sweep") if c else "open"
-                    for f, c in chosen.items()
+                    f: ("fallback" if f in fallback_fingers else "sweep") if x else "open"
+                    for f, x in c.items()
                 }
-                culprit, choice = self._check(chosen, sources, "planned", scene, q0, tol)
-                if choice is not None:
-                    dropped = [f for f in CURL_FINGERS if chosen[f] is None and f in curl]
-                    extra = (f"{', '.join(dropped)} left open (conflict)",) if dropped else ()
-                    return _with_notes(choice, extra)
-                if culprit == THUMB or culprit is None:
-                    break
-                del fingers[culprit]
+                return self._check(c, sources, "planned", scene, q0, tol)
+
+            choice, used = drop_conflicting(chosen, check, tol.min_curl, budget - tried)
+            tried += used
+            if choice is not None:
+                dropped = [f for f in CURL_FINGERS if choice.chosen[f] is None and f in curl]
+                extra = (f"{', '.join(dropped)} left open (conflict)",) if dropped else ()
+                return _with_notes(choice, extra)
             if tried >= budget:
                 notes.append(f"re-sampling stopped after {budget} sets")
                 break
@@ -541,22 +539,14 @@ class GraspPlanner:
             s.hand.fingertip_radius_m,
         )
         notes.extend(fb.notes)
-        chosen = dict(fb.chosen)
-        used = [f for f in CURL_FINGERS if chosen.get(f) is not None]
-        if chosen.get(THUMB) is None or not used:
-            return None
-        while True:
-            sources = {f: "fallback" if c else "open" for f, c in chosen.items()}
-            culprit, choice = self._check(
-                chosen, sources, fb.kind, scene, q0, tol, separation=False
-            )
-            if choice is not None:
-                return choice
-            if culprit in (None, THUMB):
-                return None
-            chosen[culprit] = None
-            if not any(chosen.get(f) for f in CURL_FINGERS):
-                return None
+        chosen = {f: fb.chosen.get(f) for f in (THUMB, *CURL_FINGERS)}
+
+        def check(c: Mapping[str, Candidate | None]) -> tuple[str | None, _Choice | None]:
+            sources = {f: "fallback" if x else "open" for f, x in c.items()}
+            return self._check(c, sources, fb.kind, scene, q0, tol, separation=False)
+
+        choice, _ = drop_conflicting(chosen, check, 1, len(CURL_FINGERS) + 1)
+        return choice
 
     # --- consistency -----------------------------------------------------------------------
 
@@ -745,6 +735,32 @@ class GraspPlanner:
                 seen=seen[f],
             )
         return out
+
+
+def drop_conflicting(
+    chosen: Mapping[str, Candidate | None],
+    check: Callable[[Mapping[str, Candidate | None]], tuple[str | None, _Choice | None]],
+    min_curl: int,
+    budget: int,
+) -> tuple[_Choice | None, int]:
+    """Drop the curl finger that `check` blames until the set is consistent: (the choice or
+    None, the checks spent). It gives up, within `budget` checks, when fewer than `min_curl`
+    curl fingers remain, when the thumb is to blame, or when the blamed finger is already open:
+    an open finger in conflict (say, its open pose inside the object) is not mended by
+    dropping it again, and dropping another finger would leave that conflict standing."""
+    current = dict(chosen)
+    if current.get(THUMB) is None:
+        return None, 0
+    spent = 0
+    while spent < budget and sum(current.get(f) is not None for f in CURL_FINGERS) >= min_curl:
+        spent += 1
+        culprit, choice = check(current)
+        if choice is not None:
+            return choice, spent
+        if culprit is None or culprit == THUMB or current.get(culprit) is None:
+            break
+        current[culprit] = None
+    return None, spent
 
 
 def _lower(a: str, b: str, score: Mapping[str, float]) -> str:
