@@ -26,7 +26,7 @@ import sys
 import time
 import traceback
 from collections import Counter, deque
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, replace
@@ -255,14 +255,17 @@ def run_matrix(
     overrides: Sequence[str] = (),
     workers: int | None = None,
     progress: bool = True,
+    trial_fn: Callable[..., dict[str, Any]] | None = None,
 ) -> list[dict[str, Any]]:
     """Run every trial of the cells not already in out_dir/trials.jsonl (with the same spec
     and settings); return all rows of the cells (earlier ones included), in cell order.
 
-    At most one trial per worker is in flight. A worker that dies (pybullet crashed) or hangs
-    (no trial finished for `eval.trial_stall_s`) takes the pool down: the trials that were in
-    flight are run again in a fresh pool, and a trial under which workers died twice is
-    recorded as `worker_died`."""
+    At most one trial per worker is in flight, so a trial starts when it is submitted. A
+    worker that dies (pybullet crashed) or hangs (its trial has run `eval.trial_stall_s`)
+    takes the pool down, and the trials in flight run again in a fresh pool. A trial whose
+    worker hung, or under which workers died, twice is recorded as `worker_died`; the trials
+    that merely shared the pool with a hung one are not charged. `trial_fn` runs one trial in
+    a worker (tests stand in their own)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     frames_dir = out_dir / "frames"
     frames_dir.mkdir(exist_ok=True)
@@ -293,6 +296,8 @@ def run_matrix(
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     ctx = multiprocessing.get_context("spawn")
     deaths: Counter[str] = Counter()
+    run_one = trial_fn or _run_one
+    stall_s = settings.eval.trial_stall_s
 
     def record(row: dict[str, Any], sink) -> None:
         nonlocal failed
@@ -309,6 +314,7 @@ def run_matrix(
     with path.open("a") as sink:
         while todo:
             in_flight: dict[Any, tuple[str, str, dict[str, Any], str | None]] = {}
+            started: dict[Any, float] = {}
             pool = ProcessPoolExecutor(
                 n_workers, mp_context=ctx, initializer=_init, initargs=(config, tuple(overrides))
             )
@@ -316,25 +322,44 @@ def run_matrix(
                 while todo or in_flight:
                     while todo and len(in_flight) < n_workers:
                         job = todo.popleft()
-                        in_flight[pool.submit(_run_one, *job)] = job
+                        fut = pool.submit(run_one, *job)
+                        in_flight[fut], started[fut] = job, time.monotonic()
+                    # Each trial has its own deadline: the other workers finishing theirs
+                    # must not hide one that hangs.
+                    due = min(started[f] for f in in_flight) + stall_s
                     finished, _ = wait(
-                        in_flight, timeout=settings.eval.trial_stall_s, return_when=FIRST_COMPLETED
+                        in_flight,
+                        timeout=max(due - time.monotonic(), 0.0),
+                        return_when=FIRST_COMPLETED,
                     )
                     if not finished:
-                        _kill_workers(pool)  # hung: the pool breaks, handled below
-                        raise BrokenProcessPool("no trial finished in eval.trial_stall_s")
+                        now = time.monotonic()
+                        hung = {f for f in in_flight if now - started[f] >= stall_s}
+                        if hung:
+                            _kill_workers(pool)  # the pool breaks, handled below
+                            raise _TrialsHung(hung)
                     for fut in finished:
                         row = fut.result()  # BrokenProcessPool when its worker died
                         in_flight.pop(fut)
                         record(row, sink)
-            except BrokenProcessPool:
-                print("graspd bench grasp: a worker died; restarting the pool", file=sys.stderr)
+            except BrokenProcessPool as exc:
+                hung = exc.futures if isinstance(exc, _TrialsHung) else None
+                if hung is None:
+                    what = "a worker died"
+                else:
+                    what = ", ".join(
+                        f"{trial_key(j[0], int(j[2]['seed']))} ran {stall_s:g} s (hung)"
+                        for f, j in in_flight.items()
+                        if f in hung
+                    )
+                print(f"graspd bench grasp: {what}; restarting the pool", file=sys.stderr)
                 for fut, job in in_flight.items():
                     if fut.done() and not fut.cancelled() and fut.exception() is None:
                         record(fut.result(), sink)  # it finished before the pool broke
                         continue
                     key = trial_key(job[0], int(job[2]["seed"]))
-                    deaths[key] += 1
+                    if hung is None or fut in hung:  # a death is charged to all it may be
+                        deaths[key] += 1
                     if deaths[key] >= _MAX_DEATHS_PER_TRIAL:
                         record(_died_row(job, deaths[key]), sink)
                     else:
@@ -349,6 +374,14 @@ def run_matrix(
         for s in c.specs()
         if trial_key(c.name, s.seed) in done
     ]
+
+
+class _TrialsHung(BrokenProcessPool):
+    """The pool was taken down because these trials (futures) ran past their deadline."""
+
+    def __init__(self, futures: set[Any]) -> None:
+        super().__init__(f"{len(futures)} trial(s) ran past eval.trial_stall_s")
+        self.futures = futures
 
 
 def _kill_workers(pool: ProcessPoolExecutor) -> None:

@@ -132,3 +132,33 @@ def test_bench_grasp_runs_only_the_cells_asked_for(graspd_bin: Path, tmp_path: P
     assert "report only: 1 of 4 trials finished" in out.stderr
     none = run(graspd_bin, *args, "--cells", "sphere/*", "--out", str(tmp_path))
     assert none.returncode == 2 and "no cell of table1 matches" in none.stderr
+
+
+def test_a_hung_trial_is_ended_while_the_others_run_and_only_it_is_charged(
+    tmp_path: Path, monkeypatch
+) -> None:
+    # Trial 0 never ends. Trial 3 ends only once trial 0 has been recorded as hung, so it is
+    # in flight beside trial 0 both times the pool is taken down: a watchdog that waited for
+    # no trial at all to finish would charge it too (and record it dead), and one that did
+    # not give each trial its own deadline would wait behind the others.
+    from tests.service import matrix_jobs
+
+    monkeypatch.setenv("MATRIX_ROWS", str(tmp_path / "trials.jsonl"))
+    settings = dataclasses.replace(
+        SETTINGS, eval=dataclasses.replace(SETTINGS.eval, trial_stall_s=8.0)
+    )
+    cell = matrix.Cell("c", "table1", TrialSpec("cylinder", "front", shake=False), trials=4)
+    rows = matrix.run_matrix(
+        settings,
+        [cell],
+        tmp_path,
+        workers=2,
+        progress=False,
+        trial_fn=matrix_jobs.stand_in_trial,
+    )
+    by_seed = {r["spec"]["seed"]: r for r in rows}
+    assert sorted(by_seed) == [0, 1, 2, 3]
+    assert by_seed[0]["failure"] == "worker_died" and "2 times" in by_seed[0]["detail"]
+    for seed in (1, 2, 3):
+        assert by_seed[seed]["success"], by_seed[seed]
+    assert by_seed[3]["saw_hung_recorded"]
