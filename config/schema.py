@@ -216,6 +216,7 @@ class GraspSelection:
     thumb_pitch_steps: int = field(metadata=bounds(ge=1, le=100))
     max_combinations: int = field(metadata=bounds(ge=1, le=100000))
     preshape_backoff_rad: float = field(metadata=bounds(ge=0.0, le=3.2))
+    resting_tolerance_rad: float = field(metadata=bounds(ge=0.0, le=0.2))
     precision_max_extent_m: float = field(metadata=bounds(ge=0.0, le=0.3))
     relaxed_scale: float = field(metadata=bounds(ge=1.0, le=10.0))
     job_grace_ms: float = field(metadata=bounds(ge=0.0, le=10000.0))

@@ -18,7 +18,8 @@ The flow, each stage timed:
    `opposition_max_angle_deg` (a grasp needs its thumb against its fingers); then the
    inter-finger separation heuristic (contacts at least `finger_separation_m` apart) and a
    consistency pass with FCL on the whole hand (self-collision; no link in anything but the
-   touching fingers on the target; the pre-shape free; the trajectories' sampled states free).
+   touching fingers on the target, and, the wrist fixed, the palm and the open fingers that
+   do not move (`_resting`); the pre-shape free; the trajectories' sampled states free).
    A conflict drops the curl finger involved (it stays open) while enough remain, else the
    next thumb candidate is tried: constrained re-sampling, at most `max_combinations` sets.
 4. **Fallback**: no consistent set in budget, or relaxation level 2 (fallback first): the
@@ -579,7 +580,8 @@ class GraspPlanner:
                         return _lower(a, b, score), None
         q_grasp, q_pre = self._compose(chosen, q0)
         touching = {f for f, c in used.items() if c.stop.touched}
-        for q, allowed in ((q_grasp, touching), (q_pre, set())):
+        resting = self._resting(chosen, q0, q_grasp, q_pre)
+        for q, allowed in ((q_grasp, touching | resting), (q_pre, resting)):
             culprit = self._conflict_at(q, scene, allowed, score)
             if culprit is not None:
                 return culprit, None
@@ -589,7 +591,7 @@ class GraspPlanner:
             close_traj = self._trajectory(q_pre, [q_grasp])
         except TrajectoryError:
             return THUMB, None
-        for traj, allowed in ((pre_traj, set()), (close_traj, touching)):
+        for traj, allowed in ((pre_traj, resting), (close_traj, touching | resting)):
             # Its ends are q0 (where the hand is), q_pre and q_grasp (checked above).
             bad = self._trajectory_conflict(
                 traj, scene, {f: score.get(f, -np.inf) for f in allowed}, ends=False
@@ -609,6 +611,32 @@ class GraspPlanner:
             (),
         )
 
+    def _resting(
+        self,
+        chosen: Mapping[str, Candidate | None],
+        q0: np.ndarray,
+        q_grasp: np.ndarray,
+        q_pre: np.ndarray,
+    ) -> set[str]:
+        """The open fingers that stay where they are, the wrist fixed too. Their links are
+        where the hand is now, so the object cannot be there: a target model that reaches
+        them (the conservative envelope over the unseen side) is wrong there, and a finger
+        that does not move cannot push into the real object."""
+        if self._approach:
+            return set()
+        tol = self.settings.params.grasp.resting_tolerance_rad
+        out = set()
+        for f in CURL_FINGERS:
+            if chosen.get(f) is not None:
+                continue
+            idx = list(self.model.fingers[f].actuated_index)
+            moves = max(
+                np.max(np.abs(q_grasp[idx] - q0[idx])), np.max(np.abs(q_pre[idx] - q0[idx]))
+            )
+            if moves <= tol:
+                out.add(f)
+        return out
+
     def _conflict_at(
         self, q: np.ndarray, scene: CollisionScene, touching: set[str], score: Mapping[str, float]
     ) -> str | None:
@@ -621,8 +649,8 @@ class GraspPlanner:
             return _lower(fa, fb, score)
         for link, part in scene.hand_collides(q, distance=False).pairs:
             f = self._finger_of(link)
-            if part in _TARGET_PARTS and f in touching:
-                continue
+            if part in _TARGET_PARTS and (f in touching or (f is None and not self._approach)):
+                continue  # touching fingers; or the palm of a fixed wrist, as in `_resting`
             if link == PALM or f is None:
                 return THUMB
             return f

@@ -147,6 +147,34 @@ def test_a_planned_wrist_reaches_an_offset_object(
         assert hand_penetration(planner.model, plan.q_preshape, T, obj) >= 0.0
 
 
+# Three block trials of the committed run (block/front/none #14, #35, #39: no plan, "every set
+# conflicted"). The palm, which a fixed wrist does not move, met the conservative box: its
+# unseen back, grown and at a yaw, reached past the palm's front. The object cannot be where
+# the hand already is, and a link that does not move cannot push it.
+@pytest.mark.parametrize("seed", [14, 35, 39])
+def test_a_fixed_hand_is_not_in_conflict_with_the_unseen_side_it_already_occupies(
+    settings: GraspdSettings, planner: GraspPlanner, seed: int
+) -> None:
+    from perception.pipeline import perceive
+    from service.eval.trial import TrialSpec, scene_layout
+
+    spec = TrialSpec("block", "front", seed=seed, offset_range_m=0.01, yaw_range_deg=15.0)
+    world, _ = build_scene(settings, scene_layout(settings, spec), "egl")
+    with world:
+        world.step(2)
+        shot = snapshot.take(world, "front")
+    hand = hand_shape_for(settings, shot.hand_positions_rad)
+    scene = perceive(shot.frame, settings.for_perception(), hand).scene
+    q0 = planner.model.neutral()
+    plan = planner.plan(scene, q0, PlanRequest(wrist="fixed"))
+    assert plan.ok, plan.reason
+    check_against_truth(planner, plan, shot.truth["objects"][0])
+    for f, fp in plan.fingers.items():
+        if not fp.touching:  # an open finger stays open
+            idx = list(planner.model.fingers[f].actuated_index)
+            assert np.allclose(plan.q_grasp[idx], q0[idx]), f
+
+
 def test_an_empty_table_is_no_object_model(settings: GraspdSettings, planner: GraspPlanner) -> None:
     scene, _ = perceive_shot(settings, offset_m=(0.0, -0.6, 0.0))  # the object far away
     result = planner.plan(scene, planner.model.neutral())
