@@ -218,3 +218,48 @@ def test_probes_cover_every_capsule_of_the_finger() -> None:
         assert set(np.asarray(probes.links)[probes.link]) <= set(chain.links)
         # Consecutive probes along a capsule are at most 3 mm apart.
         assert np.all(probes.radius > 0.0)
+
+
+def box_overlapping_open_index(overlap_m: float) -> Primitive:
+    """A 4 cm box before the open index finger (on its closing side, +x) whose face reaches
+    `overlap_m` into the finger's URDF capsules (by `capsule_gap`, the truth)."""
+    links = MODEL.fingers["index"].links
+    x = 0.05
+    for _ in range(3):  # the gap is linear in x for a face-on box: one step lands it
+        _, truth = box((x, -0.027, 0.17), (0.04, 0.04, 0.04))
+        x -= capsule_gap(MODEL.neutral(), truth, links) + overlap_m
+    prim, truth = box((x, -0.027, 0.17), (0.04, 0.04, 0.04))
+    assert capsule_gap(MODEL.neutral(), truth, links) == pytest.approx(-overlap_m, abs=1e-4)
+    return prim
+
+
+@pytest.mark.parametrize("overlap_mm", [0.5, 2.0, 3.0])
+def test_an_open_finger_resting_on_the_model_stops_touched_where_it_is(overlap_mm: float) -> None:
+    prim = box_overlapping_open_index(overlap_mm / 1e3)
+    p = problem(prim)
+    world = STATE.world_for(p)
+    probes, q = STATE.probes["index"], MODEL.neutral()[None]
+    assert sweep(MODEL, probes, q, INDEX_JOINT, world, p.normal_at, TOL) == [None]
+    (stop,) = sweep(
+        MODEL, probes, q, INDEX_JOINT, world, p.normal_at, TOL, resting_overlap_m=0.005
+    )
+    assert stop is not None and stop.touched and stop.blocked_by == "target"
+    assert np.array_equal(stop.q_act, MODEL.neutral())  # it does not move
+    # The probes are the capsules' spheres, and the model's surface is its points as balls
+    # of point_radius_m: the gap seen is the true overlap and that radius.
+    assert stop.gap_m == pytest.approx(-overlap_mm / 1e3 - p.point_radius_m, abs=5e-4)
+    # The contact is on the box's surface (the face or the edge the finger lies across).
+    _, truth = box(prim.centre, (0.04, 0.04, 0.04))
+    assert abs(float(object_sdf(stop.contact_hand[None], truth)[0])) <= 2e-3
+
+
+def test_a_finger_deeper_in_the_model_or_in_the_table_is_not_resting() -> None:
+    deep = problem(box_overlapping_open_index(0.008))
+    probes, q = STATE.probes["index"], MODEL.neutral()[None]
+    args = (MODEL, probes, q, INDEX_JOINT, STATE.world_for(deep), deep.normal_at, TOL)
+    assert sweep(*args, resting_overlap_m=0.005) == [None]
+    # Resting on the object but into the table as well: no.
+    wall = Plane(np.array([-1.0, 0.0, 0.0]), 0.0, 100)  # free only at x <= 0: the finger is not
+    shallow = problem(box_overlapping_open_index(0.002), wall)
+    args = (MODEL, probes, q, INDEX_JOINT, STATE.world_for(shallow), shallow.normal_at, TOL)
+    assert sweep(*args, resting_overlap_m=0.005) == [None]

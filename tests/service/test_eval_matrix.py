@@ -137,13 +137,14 @@ def test_bench_grasp_runs_only_the_cells_asked_for(graspd_bin: Path, tmp_path: P
 def test_a_hung_trial_is_ended_while_the_others_run_and_only_it_is_charged(
     tmp_path: Path, monkeypatch
 ) -> None:
-    # Trial 0 never ends. Trial 3 ends only once trial 0 has been recorded as hung, so it is
-    # in flight beside trial 0 both times the pool is taken down: a watchdog that waited for
-    # no trial at all to finish would charge it too (and record it dead), and one that did
-    # not give each trial its own deadline would wait behind the others.
+    # Trial 0 never ends. Trial 3 ends only once trial 0 has been recorded dead, so it is in
+    # flight beside trial 0 when the pool is taken down. One death is fatal here, so a
+    # watchdog that charged every trial in flight would record trial 3 dead too; one that
+    # fired only when no trial at all finished would have done just that.
     from tests.service import matrix_jobs
 
     monkeypatch.setenv("MATRIX_ROWS", str(tmp_path / "trials.jsonl"))
+    monkeypatch.setattr(matrix, "_MAX_DEATHS_PER_TRIAL", 1)
     settings = dataclasses.replace(
         SETTINGS, eval=dataclasses.replace(SETTINGS.eval, trial_stall_s=8.0)
     )
@@ -158,7 +159,7 @@ def test_a_hung_trial_is_ended_while_the_others_run_and_only_it_is_charged(
     )
     by_seed = {r["spec"]["seed"]: r for r in rows}
     assert sorted(by_seed) == [0, 1, 2, 3]
-    assert by_seed[0]["failure"] == "worker_died" and "2 times" in by_seed[0]["detail"]
+    assert by_seed[0]["failure"] == "worker_died" and "1 times" in by_seed[0]["detail"]
     for seed in (1, 2, 3):
         assert by_seed[seed]["success"], by_seed[seed]
     assert by_seed[3]["saw_hung_recorded"]
