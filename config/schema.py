@@ -217,6 +217,7 @@ class GraspSelection:
     max_combinations: int = field(metadata=bounds(ge=1, le=100000))
     preshape_backoff_rad: float = field(metadata=bounds(ge=0.0, le=3.2))
     resting_tolerance_rad: float = field(metadata=bounds(ge=0.0, le=0.2))
+    resting_overlap_m: float = field(metadata=bounds(ge=0.0, le=0.02))
     precision_max_extent_m: float = field(metadata=bounds(ge=0.0, le=0.3))
     relaxed_scale: float = field(metadata=bounds(ge=1.0, le=10.0))
     job_grace_ms: float = field(metadata=bounds(ge=0.0, le=10000.0))
@@ -518,6 +519,9 @@ class EvalSettings:
     detection_iou: float = field(metadata=bounds(gt=0.0, le=1.0))
     workers: int = field(metadata=bounds(ge=0, le=256))
     trial_stall_s: float = field(metadata=bounds(gt=0.0, le=7200.0))
+    guided_moves: int = field(metadata=bounds(ge=0, le=10))
+    guided_max_move_m: float = field(metadata=bounds(gt=0.0, le=0.5))
+    guided_move_s: float = field(metadata=bounds(gt=0.0, le=10.0))
 
 
 @dataclass(frozen=True)

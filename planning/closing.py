@@ -333,16 +333,43 @@ def sweep(
     touch_tolerance_m: float,
     *,
     coarse_samples: int = COARSE_SAMPLES,
+    resting_overlap_m: float = 0.0,
 ) -> list[Stop | None]:
     """One `Stop` per posture (P, 7), closing `closing_joint` from the posture's value to its
     upper limit, sampled `coarse_samples` times and refined (module docstring); None where
     the posture already touches anything at its start (no closing motion can begin there).
-    Every stage is one batch over all the postures."""
+    Every stage is one batch over all the postures.
+
+    `resting_overlap_m` > 0 says the postures are where the finger is now (the wrist fixed):
+    one that starts within that of the exact target surface, inside it or not, and clear of
+    the environment, is a finger already resting on the object, and stops touched where it
+    is. The object cannot be inside the finger, so a model that reaches into it by a few
+    millimetres (depth noise, a grown primitive) is a touch, not a reason to give up."""
     postures = np.atleast_2d(np.asarray(postures, dtype=np.float64))
     j = closing_joint
     hi = float(model.upper_act[j])
     stops: list[Stop | None] = [None] * len(postures)
-    free = np.flatnonzero(~_touching(world, probe_points(model, probes, postures), probes.radius))
+    start_pts = probe_points(model, probes, postures)
+    touching = _touching(world, start_pts, probes.radius)
+    if resting_overlap_m > 0.0 and touching.any():
+        t = np.flatnonzero(touching)
+        exact, _ = world.exact_target_gaps(start_pts[t], probes.radius)
+        clear = world.environment_gaps(start_pts[t], probes.radius) > 0.0
+        rest = t[clear & (exact >= -resting_overlap_m)]
+        if len(rest):
+            at_start = _stops(
+                model,
+                probes,
+                postures[rest],
+                j,
+                world,
+                target_normals_at,
+                touch_tolerance_m,
+                reached_limit=np.zeros(len(rest), dtype=bool),
+            )
+            for i, stop in zip(rest, at_start, strict=True):
+                stops[int(i)] = stop if stop.touched else None
+    free = np.flatnonzero(~touching)
     if not len(free):
         return stops
     P = postures[free]

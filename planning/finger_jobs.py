@@ -60,6 +60,10 @@ class JobParams:
     thumb_roll_steps: int
     thumb_pitch_steps: int
     max_candidates: int
+    # The wrist fixed: a curl finger open where it is now may rest on the target this deep
+    # (`closing.sweep`); 0 with a planned wrist (the hand will be elsewhere).
+    resting_overlap_m: float = 0.0
+    resting_tolerance_rad: float = 0.0  # "where it is now": its closing joint this near open
 
 
 @dataclass(frozen=True)
@@ -227,6 +231,7 @@ def _curl(state: WorkerState, job: FingerJob, world: ContactWorld) -> tuple[list
     model = state.model
     (j,) = model.fingers[job.finger].actuated_index
     posture = np.array(job.q_start, dtype=np.float64)
+    open_now = abs(posture[j] - model.lower_act[j]) <= job.params.resting_tolerance_rad
     posture[j] = model.lower_act[j]
     (stop,) = sweep(
         model,
@@ -236,6 +241,7 @@ def _curl(state: WorkerState, job: FingerJob, world: ContactWorld) -> tuple[list
         world,
         job.problem.normal_at,
         job.params.touch_tolerance_m,
+        resting_overlap_m=job.params.resting_overlap_m if open_now else 0.0,
     )
     if stop is None:
         return [], "its links touch something even fully open"

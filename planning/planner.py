@@ -203,13 +203,16 @@ class GraspPlanner:
         if scene.support_plane_cam is not None:
             plane_hand = plane_to_hand(scene.support_plane_cam, scene.hand_T_cam)
         # The grasp pose is chosen for the envelope the fingers must respect, so that a box
-        # deeper than perception's prior guessed cannot end up inside the palm.
+        # deeper than perception's prior guessed cannot end up inside the palm. A fixed hand
+        # bounds that envelope where it is (the object cannot reach into it): unbounded, a
+        # box's unseen back, reaching through the palm, drew the object's centre toward the
+        # hand, and the out_of_reach advice sent the person the wrong way by centimetres.
         envelope = conservative_primitive(
             scene.target.primitive_hand,
             scene.hand_T_cam[:3, 3],
             self._grow_m(scene.target.primitive_hand),
             s.params.grasp.unseen_depth_m,
-            None,
+            self._palm_front_x if request.wrist == "fixed" else None,
         )
         target = dataclasses.replace(
             scene.target,
@@ -249,6 +252,8 @@ class GraspPlanner:
             thumb_roll_steps=tol.roll_steps,
             thumb_pitch_steps=tol.pitch_steps,
             max_candidates=s.params.candidates_per_finger,
+            resting_overlap_m=0.0 if self._approach else s.params.grasp.resting_overlap_m,
+            resting_tolerance_rad=s.params.grasp.resting_tolerance_rad,
         )
         base_job = FingerJob(
             THUMB, problem, q0, params, s.budgets.finger_plan_ms / 1e3, request.seed
@@ -580,8 +585,9 @@ class GraspPlanner:
                         return _lower(a, b, score), None
         q_grasp, q_pre = self._compose(chosen, q0)
         touching = {f for f, c in used.items() if c.stop.touched}
-        resting = self._resting(chosen, q0, q_grasp, q_pre)
-        for q, allowed in ((q_grasp, touching | resting), (q_pre, resting)):
+        still_pre = self._resting(q0, q_pre)
+        still = still_pre & self._resting(q0, q_grasp)
+        for q, allowed in ((q_grasp, touching | still), (q_pre, still_pre)):
             culprit = self._conflict_at(q, scene, allowed, score)
             if culprit is not None:
                 return culprit, None
@@ -591,7 +597,7 @@ class GraspPlanner:
             close_traj = self._trajectory(q_pre, [q_grasp])
         except TrajectoryError:
             return THUMB, None
-        for traj, allowed in ((pre_traj, resting), (close_traj, touching | resting)):
+        for traj, allowed in ((pre_traj, still_pre), (close_traj, touching | still)):
             # Its ends are q0 (where the hand is), q_pre and q_grasp (checked above).
             bad = self._trajectory_conflict(
                 traj, scene, {f: score.get(f, -np.inf) for f in allowed}, ends=False
@@ -611,29 +617,19 @@ class GraspPlanner:
             (),
         )
 
-    def _resting(
-        self,
-        chosen: Mapping[str, Candidate | None],
-        q0: np.ndarray,
-        q_grasp: np.ndarray,
-        q_pre: np.ndarray,
-    ) -> set[str]:
-        """The open fingers that stay where they are, the wrist fixed too. Their links are
-        where the hand is now, so the object cannot be there: a target model that reaches
-        them (the conservative envelope over the unseen side) is wrong there, and a finger
-        that does not move cannot push into the real object."""
+    def _resting(self, q0: np.ndarray, q: np.ndarray) -> set[str]:
+        """The curl fingers that stay where they are from q0 to q (within
+        `resting_tolerance_rad`), the wrist fixed too. Their links are where the hand is now,
+        so the object cannot be there: a target model that reaches them (the conservative
+        envelope over the unseen side, a grown primitive, depth noise) is wrong there, and a
+        finger that does not move cannot push into the real object."""
         if self._approach:
             return set()
         tol = self.settings.params.grasp.resting_tolerance_rad
         out = set()
         for f in CURL_FINGERS:
-            if chosen.get(f) is not None:
-                continue
             idx = list(self.model.fingers[f].actuated_index)
-            moves = max(
-                np.max(np.abs(q_grasp[idx] - q0[idx])), np.max(np.abs(q_pre[idx] - q0[idx]))
-            )
-            if moves <= tol:
+            if np.max(np.abs(q[idx] - q0[idx])) <= tol:
                 out.add(f)
         return out
 

@@ -240,9 +240,7 @@ def test_an_open_finger_resting_on_the_model_stops_touched_where_it_is(overlap_m
     world = STATE.world_for(p)
     probes, q = STATE.probes["index"], MODEL.neutral()[None]
     assert sweep(MODEL, probes, q, INDEX_JOINT, world, p.normal_at, TOL) == [None]
-    (stop,) = sweep(
-        MODEL, probes, q, INDEX_JOINT, world, p.normal_at, TOL, resting_overlap_m=0.005
-    )
+    (stop,) = sweep(MODEL, probes, q, INDEX_JOINT, world, p.normal_at, TOL, resting_overlap_m=0.005)
     assert stop is not None and stop.touched and stop.blocked_by == "target"
     assert np.array_equal(stop.q_act, MODEL.neutral())  # it does not move
     # The probes are the capsules' spheres, and the model's surface is its points as balls
