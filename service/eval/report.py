@@ -279,6 +279,25 @@ def build_report(
             lines.append(f"- `{r['key']}`: {r.get('failure')}: {r.get('detail', '')}")
         lines.append("")
 
+    guided = [r for r in rows if r.get("guided_moves_mm")]
+    lines += ["## Trials in which the person moved the hand as told", ""]
+    lines.append(
+        "A fixed wrist is the person's arm: told `out_of_reach`, the seeded person moves the "
+        f"hand by the offset the answer names (at most {e.guided_max_move_m * 100:g} cm, up to "
+        f"{e.guided_moves} time(s)) and asks again (docs/evaluation.md). "
+        f"{len(guided)} of {len(rows)} trials did"
+        + (f"; {sum(1 for r in guided if r.get('success'))} of them succeeded." if guided else ".")
+    )
+    lines.append("")
+    for r in guided:
+        moves = "; ".join(
+            "(" + ", ".join(f"{v:+.0f}" for v in m) + ") mm" for m in r["guided_moves_mm"]
+        )
+        verdict = "ok" if r.get("success") else r.get("failure")
+        lines.append(f"- `{r['key']}`: moved {moves} (world); {verdict}")
+    if guided:
+        lines.append("")
+
     summary = [(n, sum(1 for r in rs if r.get("success")), len(rs)) for n, rs in cells.items()]
     if summary:
         pictures.success_per_cell(
@@ -327,6 +346,7 @@ def cell_summary(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                 "rate": k / n,
                 "wilson95": [lo, hi],
                 "shaken": sum(1 for r in rs if r.get("grade") == "shaken"),
+                "guided": sum(1 for r in rs if r.get("guided_moves_mm")),
                 "failures": dict(Counter(r.get("failure") for r in rs if not r.get("success"))),
             }
         )

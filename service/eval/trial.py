@@ -107,6 +107,7 @@ class TrialResult:
     plan: dict[str, Any]
     slip_mm: float | None  # the object's largest movement in the hand during the hold
     lift_shift_mm: float | None  # its movement in the hand during the lift (reported)
+    guided_moves_mm: list[list[float]]  # the person's moves when told out_of_reach (world)
     shake_ok: bool | None
     shake_failure: str | None
     shake_slip_mm: float | None
@@ -236,6 +237,7 @@ class _Record:
     terminal: dict[str, Any] | None = None
     first_touch: dict[str, np.ndarray] = field(default_factory=dict)  # finger -> world point
     lift_shift_m: float | None = None  # the object's movement in the hand during the lift
+    guided_moves: list[list[float]] = field(default_factory=list)  # world mm, as told
 
 
 class _Trial:
@@ -560,6 +562,36 @@ class _Trial:
 
     def grasp(self) -> GraspOutcome:
         self.control.begin(self.world.hand_state())
+        moves_left = self.s.eval.guided_moves if self.spec.wrist == "fixed" else 0
+        while True:
+            outcome = self._grasp_once()
+            if outcome.failure != "out_of_reach" or moves_left <= 0:
+                return outcome
+            moves_left -= 1
+            self._move_as_told(self.rec.terminal or {})
+
+    def _move_as_told(self, event: dict[str, Any]) -> None:
+        """The person follows an `out_of_reach` answer: the hand moves by its offset (hand
+        frame), at most `guided_max_move_m`, smoothly over `guided_move_s`, and comes to rest;
+        then the next grasp command is a new request, timed from its own first frame."""
+        e = self.s.eval
+        start = self.world.wrist_pose()
+        move = start[:3, :3] @ np.asarray(event.get("offset_m", (0.0, 0.0, 0.0)), dtype=float)
+        length = float(np.linalg.norm(move))
+        if length > e.guided_max_move_m:
+            move *= e.guided_max_move_m / length
+        self.rec.guided_moves.append([round(float(v) * 1e3, 1) for v in move])
+
+        def moved(t: float) -> np.ndarray:
+            pose = start.copy()
+            pose[:3, 3] += move * _min_jerk(t / e.guided_move_s)
+            return pose
+
+        self._carry("guide", e.guided_move_s, moved, [])
+        self.rec.terminal = None
+        self.rec.first_frame_v = None
+
+    def _grasp_once(self) -> GraspOutcome:
         args = GraspArgs(None, self.spec.wrist, _force_of(self.s, self.spec.force))
         _, actions = self.sup.on_command(Command("grasp", "trial", args), self._now())
         self._do(actions)
@@ -837,6 +869,7 @@ def run_trial(
             },
             slip_mm=verdict.slip_mm,
             lift_shift_mm=None if rec.lift_shift_m is None else rec.lift_shift_m * 1e3,
+            guided_moves_mm=list(rec.guided_moves),
             shake_ok=verdict.shake_ok,
             shake_failure=verdict.shake_failure,
             shake_slip_mm=verdict.shake_slip_mm,

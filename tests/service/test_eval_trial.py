@@ -156,3 +156,27 @@ def test_the_trial_drives_the_hand_only_within_its_joint_limits() -> None:
     q = np.array(seen)
     assert q.shape[1] == len(ACTUATED_JOINTS)
     assert np.all(q >= model.lower_act - 1e-9) and np.all(q <= model.upper_act + 1e-9)
+
+
+def test_a_person_who_moves_the_hand_as_told_out_of_reach_then_holds_it() -> None:
+    """Out of the fingers' reach (8 cm off), the answer tells the person how to move the hand.
+    The truth: the seeded layout's offset of the object from the nominal grasp centre; the
+    move told must be that offset (the table keeps the height), and after it the grasp holds.
+    Without the move (`guided_moves` 0) the verdict is the first answer."""
+    import dataclasses
+
+    spec = TrialSpec("cylinder", "front", seed=0, offset_range_m=0.09, shake=False)
+    result, _ = run_trial(SETTINGS, spec)
+    _assert_held(result, 0.06)
+    assert any(e.startswith("out_of_reach") for e in result.events)
+    (move,) = result.guided_moves_mm
+    offset_mm = np.array([*result.offset_m, 0.0]) * 1e3
+    assert np.linalg.norm(offset_mm) > 60.0  # beyond the reach without moving
+    assert np.allclose(move, offset_mm, atol=6.0), (move, offset_mm)
+
+    unguided = dataclasses.replace(
+        SETTINGS, eval=dataclasses.replace(SETTINGS.eval, guided_moves=0)
+    )
+    result, _ = run_trial(unguided, spec)
+    assert not result.success and result.failure == "out_of_reach"
+    assert result.guided_moves_mm == []
