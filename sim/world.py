@@ -455,6 +455,12 @@ class SimWorld:
     def hand_touches_table(self) -> bool:
         return self.hand_touches(self._table)
 
+    def hand_height_m(self) -> float:
+        """The height of the hand's lowest point above the table top (z = 0), by the
+        bounding boxes of its base and links."""
+        links = range(-1, pb.getNumJoints(self.hand, **self._c))
+        return float(min(pb.getAABB(self.hand, i, **self._c)[0][2] for i in links))
+
     def hand_state(self) -> HandState:
         states = pb.getJointStates(self.hand, self._revolute, **self._c)
         full_q = np.array([s[0] for s in states])

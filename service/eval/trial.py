@@ -27,7 +27,7 @@ import numpy as np
 
 from config import GraspdSettings
 from config.o7 import ACTUATED_JOINTS, FINGERS
-from service.api import Command, GraspArgs
+from service.api import ApiError, Command, GraspArgs
 from service.control.grip import GripController
 from service.control.loop import ControlEvent, ControlLoop, EventKind
 from service.control.poses import pose_reached
@@ -569,17 +569,22 @@ class _Trial:
                 return outcome
             moves_left -= 1
             self._move_as_told(self.rec.terminal or {})
+            if self.rec.terminal is not None:  # a fault while the hand moved
+                return self._failed(self.rec.terminal)
 
     def _move_as_told(self, event: dict[str, Any]) -> None:
         """The person follows an `out_of_reach` answer: the hand moves by its offset (hand
         frame), at most `guided_max_move_m`, smoothly over `guided_move_s`, and comes to rest;
         then the next grasp command is a new request, timed from its own first frame."""
         e = self.s.eval
+        self.rec.terminal = None
         start = self.world.wrist_pose()
         move = start[:3, :3] @ np.asarray(event.get("offset_m", (0.0, 0.0, 0.0)), dtype=float)
         length = float(np.linalg.norm(move))
         if length > e.guided_max_move_m:
             move *= e.guided_max_move_m / length
+        # A person sees the table and does not drive the hand into it, whatever the advice.
+        move[2] = max(move[2], min(0.0, e.guided_table_clearance_m - self.world.hand_height_m()))
         self.rec.guided_moves.append([round(float(v) * 1e3, 1) for v in move])
 
         def moved(t: float) -> np.ndarray:
@@ -588,12 +593,14 @@ class _Trial:
             return pose
 
         self._carry("guide", e.guided_move_s, moved, [])
-        self.rec.terminal = None
         self.rec.first_frame_v = None
 
     def _grasp_once(self) -> GraspOutcome:
         args = GraspArgs(None, self.spec.wrist, _force_of(self.s, self.spec.force))
-        _, actions = self.sup.on_command(Command("grasp", "trial", args), self._now())
+        try:
+            _, actions = self.sup.on_command(Command("grasp", "trial", args), self._now())
+        except ApiError as exc:  # refused: a fault since the last answer (say, while moving)
+            return GraspOutcome(False, "fault", str(exc))
         self._do(actions)
         limit = self.s.eval.grasp_timeout_s
         start = self._t()
