@@ -180,3 +180,27 @@ def test_a_person_who_moves_the_hand_as_told_out_of_reach_then_holds_it() -> Non
     result, _ = run_trial(unguided, spec)
     assert not result.success and result.failure == "out_of_reach"
     assert result.guided_moves_mm == []
+
+
+def test_the_guided_person_moves_as_told_but_never_into_the_table() -> None:
+    """The person's move, staged without a planner: told to go 3 cm along the palm's normal,
+    the hand goes there (the simulator's own wrist pose is the truth); told to go 20 cm down,
+    it stops `guided_table_clearance_m` above the table, by the hand's own bounding boxes."""
+    from service.eval.trial import _Trial, build_trial_world
+
+    e = SETTINGS.eval
+    world, placed, _ = build_trial_world(SETTINGS, TrialSpec("cylinder", "front"), "tiny")
+    with world:
+        trial = _Trial(SETTINGS, TrialSpec("cylinder", "front"), world, placed, None, False)
+        trial.control.begin(world.hand_state())
+        before = world.wrist_pose()
+        trial._move_as_told({"offset_m": (-0.03, 0.0, 0.0)})  # away from the object
+        moved = world.wrist_pose()[:3, 3] - before[:3, 3]
+        assert np.allclose(moved, before[:3, :3] @ [-0.03, 0.0, 0.0], atol=2e-3), moved
+        # Hand +y is world down in the handshake pose: this advice points into the table.
+        assert before[:3, :3][2, 1] == pytest.approx(-1.0)
+        trial._move_as_told({"offset_m": (0.0, 0.2, 0.0)})
+        assert not world.hand_touches_table()
+        assert world.hand_height_m() >= e.guided_table_clearance_m - 2e-3
+        assert trial.rec.table_contact_s is None
+        assert len(trial.rec.guided_moves) == 2
