@@ -593,7 +593,8 @@ class _Trial:
             return pose
 
         self._carry("guide", e.guided_move_s, moved, [])
-        self.rec.first_frame_v = None
+        # The new request's latency is its own (the first may have moved the fingers already).
+        self.rec.first_frame_v = self.rec.first_command_v = None
 
     def _grasp_once(self) -> GraspOutcome:
         args = GraspArgs(None, self.spec.wrist, _force_of(self.s, self.spec.force))
