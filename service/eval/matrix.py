@@ -341,6 +341,7 @@ def run_matrix(
                     for fut in finished:
                         row = fut.result()  # BrokenProcessPool when its worker died
                         in_flight.pop(fut)
+                        started.pop(fut)
                         record(row, sink)
             except BrokenProcessPool as exc:
                 hung = exc.futures if isinstance(exc, _TrialsHung) else None
