@@ -15,7 +15,8 @@ The flow, each stage timed:
    fallback for that finger), and the plan says so.
 3. **Whole-hand selection**: the thumb's candidates in eq. 17 order, kept only when their
    contact normal opposes the curl fingers' mean contact normal within
-   `opposition_max_angle_deg` (a grasp needs its thumb against its fingers); then the
+   `opposition_max_angle_deg` (a grasp needs its thumb against its fingers), those whose grip
+   hangs the object first (`hanging_first`: its centre not above the grip's); then the
    inter-finger separation heuristic (contacts at least `finger_separation_m` apart) and a
    consistency pass with FCL on the whole hand (self-collision; no link in anything but the
    touching fingers on the target, and, the wrist fixed, the palm and the open fingers that
@@ -494,6 +495,15 @@ class GraspPlanner:
         if not opposed:
             notes.append("no thumb contact opposes the fingers' contacts")
             return None
+        problem = self._base_job.problem
+        if problem.plane is not None:
+            opposed = hanging_first(
+                opposed,
+                np.mean([c.stop.contact_hand for c in curl.values()], axis=0),
+                _centre_estimate(problem),
+                np.asarray(problem.plane.normal, dtype=np.float64),
+                self.settings.params.grasp.hang_tolerance_m,
+            )
         budget = self.settings.params.grasp.max_combinations
         tried = 0
         for th in opposed:
@@ -785,6 +795,44 @@ def drop_conflicting(
             break
         current[culprit] = None
     return None, spent
+
+
+def hanging_first(
+    thumbs: list[Candidate],
+    fingers_centroid: np.ndarray,
+    centre: np.ndarray,
+    up: np.ndarray,
+    tolerance_m: float,
+) -> list[Candidate]:
+    """The thumb's candidates, those whose grip would hang the object first (each group in
+    its given order, eq. 17's).
+
+    Grip control presses each curl finger with about the same force and the thumb balances
+    their sum, so the grip's centre of pressure is the midpoint of the thumb's contact and the
+    curl fingers' contact centroid. The object turns about it as the hand lifts it: with its
+    centre below (along `up`, the support's normal) it hangs and rights itself, with its
+    centre above it tips over, an inverted pendulum. The grip hangs the object when that
+    midpoint is no more than `tolerance_m` below `centre`. Measured: in the four block/front
+    trials that were not lifted, the thumb sat 2-3 cm below the fingers, and the block tipped
+    and slid 3-4 cm out of the grip."""
+    up = np.asarray(up, dtype=np.float64)
+    up = up / max(float(np.linalg.norm(up)), 1e-12)
+    mid_ref = 0.5 * np.asarray(fingers_centroid, dtype=np.float64)
+
+    def tips(th: Candidate) -> bool:
+        mid = 0.5 * np.asarray(th.stop.contact_hand, dtype=np.float64) + mid_ref
+        return float((mid - np.asarray(centre, dtype=np.float64)) @ up) < -tolerance_m
+
+    return sorted(thumbs, key=tips)  # stable: False (hangs) first, eq. 17 order kept
+
+
+def _centre_estimate(problem: GraspProblem) -> np.ndarray:
+    """The object's centre as the planner knows it: the fitted primitive's, else the centroid
+    of the perceived points."""
+    prim = problem.primitive
+    if prim is not None and prim.kind != "none":
+        return np.asarray(prim.centre, dtype=np.float64)
+    return np.asarray(problem.points, dtype=np.float64).mean(axis=0)
 
 
 def _lower(a: str, b: str, score: Mapping[str, float]) -> str:

@@ -175,6 +175,34 @@ def test_a_fixed_hand_is_not_in_conflict_with_the_unseen_side_it_already_occupie
             assert np.allclose(plan.q_grasp[idx], q0[idx]), f
 
 
+# Two block trials of the committed run that were not lifted (block/front/none #5, #15): the
+# grasp closed, then the block tipped and slid 3-4 cm out of it during the lift. The thumb
+# chosen sat 2-3 cm below the fingers, so the grip's centre of pressure was below the block's
+# centre: the block stood on the grip like an inverted pendulum.
+@pytest.mark.parametrize("seed", [5, 15])
+def test_the_grip_of_a_fixed_hand_hangs_the_block_from_above_its_centre(
+    settings: GraspdSettings, planner: GraspPlanner, seed: int
+) -> None:
+    from perception.pipeline import perceive
+    from service.eval.trial import TrialSpec, build_trial_world
+
+    spec = TrialSpec("block", "front", seed=seed, offset_range_m=0.01, yaw_range_deg=15.0)
+    world, _, _ = build_trial_world(settings, spec, "egl")
+    with world:
+        world.step(2)
+        shot = snapshot.take(world, "front")
+        up_hand = world.wrist_pose()[:3, :3].T @ np.array([0.0, 0.0, 1.0])  # the world's up
+    hand = hand_shape_for(settings, shot.hand_positions_rad)
+    scene = perceive(shot.frame, settings.for_perception(), hand).scene
+    plan = planner.plan(scene, planner.model.neutral(), PlanRequest(wrist="fixed"))
+    assert plan.ok, plan.reason
+    obj = shot.truth["objects"][0]
+    check_against_truth(planner, plan, obj)
+    curl = [fp.contact_hand for f, fp in plan.fingers.items() if f != "thumb" and fp.touching]
+    grip = 0.5 * (np.asarray(plan.fingers["thumb"].contact_hand) + np.mean(curl, axis=0))
+    assert (grip - np.asarray(obj["centre_hand"])) @ up_hand >= 0.0
+
+
 def test_an_empty_table_is_no_object_model(settings: GraspdSettings, planner: GraspPlanner) -> None:
     scene, _ = perceive_shot(settings, offset_m=(0.0, -0.6, 0.0))  # the object far away
     result = planner.plan(scene, planner.model.neutral())

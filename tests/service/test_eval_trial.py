@@ -48,6 +48,14 @@ def _assert_held(result, standing_z: float) -> None:
             ),
             0.06,
         ),
+        # Table 1's block from the front: the committed run's trial #15 was not lifted (its
+        # thumb below the fingers: the block tipped out of the grip, `hanging_first`).
+        (
+            TrialSpec(
+                "block", "front", seed=15, offset_range_m=0.01, yaw_range_deg=15.0, shake=False
+            ),
+            0.055,
+        ),
         # The paper's lift protocol: 0.5 kg.
         (TrialSpec("cylinder", "front", seed=2, mass_kg=0.5, shake=False), 0.06),
         # Clutter: two more objects around the block (11 cm tall).
@@ -65,7 +73,13 @@ def _assert_held(result, standing_z: float) -> None:
             0.055,
         ),
     ],
-    ids=["table1-cylinder-front", "table2-fixed-offset", "heavy-0.5kg", "clutter-block"],
+    ids=[
+        "table1-cylinder-front",
+        "table2-fixed-offset",
+        "table1-block-front-hangs",
+        "heavy-0.5kg",
+        "clutter-block",
+    ],
 )
 def test_seeded_trials_of_each_kind_succeed(spec: TrialSpec, standing_z: float) -> None:
     result, _ = run_trial(SETTINGS, spec)
