@@ -17,6 +17,7 @@ box's face) are located by a fit to that face's points instead, which is unbiase
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -224,7 +225,10 @@ def fit_cylinder(
     robust sigmas (at least `min_inlier_m`) of it. Levenberg-Marquardt then minimises the
     geometric distance of the side points together with the distance of each visible cap's
     points to its plane (a cap pins a free axis far better than a partial arc does),
-    re-classifying side, cap and outlier points between rounds.
+    re-classifying side, cap and outlier points between rounds. When the side points span
+    less than 90 deg around the axis (a steep view), a visible cap's outline (its convex
+    hull's vertices across the axis) joins them on the circle for a last refinement: a short
+    arc fixes the radius poorly, and the axis's distance from the camera with it.
 
     Ends: a cap is seen when at least `min_face_points` points near that end lie inside the
     circle; that end is then the cap's fitted plane (unbiased under noise). An end seen only
@@ -588,6 +592,8 @@ def _subset_normals(p: np.ndarray, neighbours: int) -> tuple[np.ndarray, np.ndar
 # this fraction of the points change class, or after this many rounds.
 _SETTLED_FRACTION = 0.01
 _ROBUST_ROUNDS = 4
+# A side arc narrower than this does not fix its circle: a visible cap's outline joins it.
+_SHORT_ARC_DEG = 90.0
 
 
 @dataclass(frozen=True)
@@ -828,6 +834,21 @@ def _fit_cylinder_on_axis(
         side, top, bottom = new_side, new_top, new_bottom
         if changed <= _SETTLED_FRACTION * len(p) and free == free_axis:
             break
+    # A short visible arc of the side (a steep view: grazing pixels drop out) fixes the
+    # circle's radius, and with it the axis's distance from the camera, poorly. Table 2's
+    # camera, 70 deg above a can with the noise model, left 30-170 voxels over 40-50 deg, a
+    # little outside the true surface, and radii came out 2-7 mm long. A visible cap's
+    # outline is a whole circle: its points then join the side's on the circle. (The outline
+    # lies inside the rim by up to the points' spacing: little on the pipeline's even voxel
+    # grid, 1-2 mm on a cap sampled sparsely at random.)
+    short_arc = _arc_span_deg(p[side], cyl) < _SHORT_ARC_DEG
+    rim = np.zeros(len(p), dtype=bool)
+    if short_arc:
+        rim = _cap_rim(p, cyl, top) | _cap_rim(p, cyl, bottom)
+    if rim.any():
+        cyl = _refine_cylinder(p[side | rim], p[top], p[bottom], cyl, False, cfg.iterations)
+        t, _ = _radial(p, cyl)  # the refinement re-bases the axis point
+        lo_rim, hi_rim = float(t[on_side].min()), float(t[on_side].max())
     # A cap's end is its plane across the axis, the least-squares (mean) position of its
     # points, from the final classification; an end seen only as a rim is the extreme side
     # point.
@@ -836,6 +857,31 @@ def _fit_cylinder_on_axis(
         lo=float(t[bottom].mean()) if bottom.any() else lo_rim,
         hi=float(t[top].mean()) if top.any() else hi_rim,
     )
+
+
+def _arc_span_deg(p: np.ndarray, cyl: _Cyl) -> float:
+    """The angle the points cover around the axis: 360 deg less the widest empty gap."""
+    u, w = _perp_basis(cyl.axis)
+    d = p - cyl.point
+    angle = np.sort(np.arctan2(d @ w, d @ u))
+    if len(angle) < 2:
+        return 0.0
+    gaps = np.diff(np.concatenate([angle, angle[:1] + 2.0 * np.pi]))
+    return float(np.degrees(2.0 * np.pi - gaps.max()))
+
+
+def _cap_rim(p: np.ndarray, cyl: _Cyl, cap: np.ndarray) -> np.ndarray:
+    """The points of a visible cap on its outline: the vertices of the cap's convex hull in
+    the plane across the axis."""
+    out = np.zeros(len(p), dtype=bool)
+    if cap.sum() < 8:
+        return out
+    idx = np.flatnonzero(cap)
+    u, w = _perp_basis(cyl.axis)
+    q = np.column_stack([p[idx] @ u, p[idx] @ w])
+    with contextlib.suppress(QhullError):  # a cap seen edge-on is a line: no outline
+        out[idx[ConvexHull(q).vertices]] = True
+    return out
 
 
 def _cylinder_primitive(p: np.ndarray, cyl: _Cyl, sense: np.ndarray | None = None) -> Primitive:

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from config import GraspdSettings, load_settings
+from config.o7 import ACTUATED_JOINTS
 from drivers.types import RGBDFrame
 from perception.pipeline import perceive
 from perception.types import PerceptionFailure
@@ -67,6 +68,38 @@ def test_paper_objects_segment_against_ground_truth(settings, obj: str, camera: 
     # The hand-frame AABB is tight around the hand-frame points, axis-aligned.
     assert np.allclose(t.cluster.aabb_hand.min, t.cluster.points_hand.min(axis=0))
     assert 0.0 <= t.eta_empty <= 1.0 and t.hull_volume_m3 > 0
+
+
+# Table 2's protocol: the fixed camera, some 70 deg above the can and 0.75 m away, with the
+# noise model. Seeds 3, 6 and 8 of the committed run had centre errors of 4.7, 6.5 and 3.2 mm:
+# the side shows only 30-170 voxels over a short arc, lying just outside the true surface,
+# and its circle came out 2-7 mm too large, so the axis sat that much too far from the camera.
+# The cap's outline is a whole circle; with it the centre comes within the paper's 1.3 mm.
+@pytest.mark.parametrize("seed", [3, 6, 8])
+def test_a_steep_noisy_view_of_a_can_puts_its_centre_within_the_papers_error(
+    settings, seed: int
+) -> None:
+    from service.eval.trial import TrialSpec, build_trial_world
+    from sim.cameras import render, with_depth_noise
+
+    spec = TrialSpec("cylinder", "fixed", seed=seed, offset_range_m=0.12, noise="realsense")
+    world, placed, _ = build_trial_world(settings, spec, "egl")
+    with world:
+        world.step(2)
+        frame = with_depth_noise(
+            render(world, "fixed").frame, settings, np.random.default_rng(seed)
+        )
+        hand_T_world = np.linalg.inv(world.wrist_pose())
+        target = placed[0]
+        truth = hand_T_world @ world.object_pose(target) @ np.append(target.local_centre, 1.0)
+        joints = world.hand_state().positions_rad.tolist()
+    hand = hand_shape_for(settings, dict(zip(ACTUATED_JOINTS, joints, strict=True)))
+    scene = perceive(frame, settings.for_perception(), hand).scene
+    assert scene.found, scene.reason
+    prim = scene.target.primitive_hand
+    assert prim.kind == "cylinder"
+    assert np.linalg.norm(scene.target.centre_hand - truth[:3]) <= 1.3e-3
+    assert prim.dims["radius_m"] == pytest.approx(0.028, abs=1.5e-3)
 
 
 def test_noise_keeps_the_segmentation(settings) -> None:
