@@ -73,7 +73,8 @@ class Action:
       acknowledged first: the supervisor has decided to go on),
     - "wrist" ({"poses": (k, 4, 4) in the hand frame at plan time, from identity, "attempt"}),
     - "grip" (q_grasp, fingers, force_n), "tighten" (a finger or None for all),
-    - "hold" (the fingers and the wrist), "stop_wrist", "open", "preshape"
+    - "hold" (the fingers and the wrist; data "release_blocked" after a failed closing:
+      `ControlLoop.hold`), "stop_wrist", "open", "preshape"
       (`service.api.PreshapeArgs`), "acknowledge" (the faults),
     - "seed" (the seed pixel perception must use, or None),
     - "event" (a dict to publish)."""
@@ -298,7 +299,13 @@ class Supervisor:
         if self.mode == Mode.CLOSING and out.failed:
             # Closing is over and too few fingers hold: the object is not where the plan
             # put it. Plan again from here (the grip stays as it is until the new plan moves).
-            return [*acts, Action("hold"), *self._replan(now_ns, f"the grip failed: {out.failed}")]
+            # A finger still closing on something too lightly to count as contact is held
+            # where it is: driven on, it would trip the tracking check (`release_blocked`).
+            return [
+                *acts,
+                Action("hold", "release_blocked"),
+                *self._replan(now_ns, f"the grip failed: {out.failed}"),
+            ]
         if self.mode == Mode.CLOSING and out.holding:
             self.mode = Mode.HOLDING
             # The reference is the first scene seen with the hand closed: the fingers hide

@@ -21,8 +21,10 @@ Safety, per tick (each a `ControlEvent` for the supervisor, once per onset):
   supervisor replans;
 - an exception inside a tick: hold (the loop never dies on one).
 "Hold" stops every joint where it is commanded now, within the actuator limits: a fault never
-opens the hand. At start the loop reads the hand's actual state and holds it: it never
-commands the hand anywhere it is not.
+opens the hand. After a failed closing, `hold(release_blocked=True)` holds a finger joint that
+something stops far short of its command, the finger without contact, where it is measured.
+At start the loop reads the hand's actual state and holds it: it never commands the hand
+anywhere it is not.
 
 Commands come from other threads (the supervisor's asyncio loop) through a small locked inbox,
 applied at the start of the next tick: `set_target`, `follow` (waypoints, each reached at rest
@@ -219,8 +221,11 @@ class ControlLoop:
         `guard_contact`, any finger's contact on the way halts the motion (a fault)."""
         self._post("follow", [np.array(w, dtype=np.float64) for w in waypoints], tag, guard_contact)
 
-    def hold(self) -> None:
-        self._post("hold", None)
+    def hold(self, release_blocked: bool = False) -> None:
+        """Stop every joint where it is commanded now. With `release_blocked` (a closing the
+        grip gave up on), a blocked joint of a finger without contact is held where it is
+        measured instead (`_release_blocked`)."""
+        self._post("hold", bool(release_blocked))
 
     def rebase(self) -> None:
         """Hold where the hand is measured now and clear the faults: for a device that came
@@ -277,6 +282,33 @@ class ControlLoop:
         if self._tracker.reset(q).is_error:
             self._tracker.reset(np.clip(q, self._lower, self._upper))
         self._recent.clear()
+
+    def _release_blocked(self) -> None:
+        """`hold(release_blocked=True)`, after a closing the grip gave up on: a joint of a
+        finger without contact that something stops far short of its command (more than
+        `tracking_error_max_rad`, its touch too light to count) is held where it is measured.
+        Held at its command, it would keep driving into what stops it, and the tracking check,
+        on again with the hold, would fault the hand at once (a trial's pinky, 0.71 rad short
+        on an object it barely touched). The command steps back to where the joint already
+        is, so nothing moves; every other joint brakes to a stop as `hold` does, and fingers
+        in contact keep their command: they press on what the hand holds. Only then: a finger
+        pressing on a held object is also commanded `press_rad` past where it is, and a slip
+        that drops its reading for a moment must not make a hold let it go."""
+        state = self.last_state
+        if state is None:
+            return
+        q, v, a = self._tracker.q, self._tracker.v, self._tracker.a
+        free = state.contact_n[_JOINT_FINGER] < self._contact_n
+        blocked = free & (np.abs(q - state.positions_rad) > self._track_max)
+        if not blocked.any():
+            return
+        status = self._tracker.reset(
+            np.where(blocked, state.positions_rad, q),
+            np.where(blocked, 0.0, v),
+            np.where(blocked, 0.0, a),
+        )
+        if status.is_error:
+            self._tracker.hold()  # the measured state is not a valid one: hold the command
 
     def tick(self) -> TrackerStatus:
         """One control period (see the module docstring). Never raises."""
@@ -356,6 +388,8 @@ class ControlLoop:
             if kind == "hold":
                 self._waypoints.clear()
                 self._tracker.hold()
+                if value:
+                    self._release_blocked()
                 self._moving = self._guard = False
                 self._tag, self._track = None, True
             elif kind == "rebase":

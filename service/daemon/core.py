@@ -642,7 +642,7 @@ class Daemon:
             for line in self._grip.tighten():
                 self._note("grip", self.supervisor.command_id, detail=f"tighten: {line}")
         elif kind == "hold":
-            loop.hold()  # type: ignore[union-attr]
+            loop.hold(release_blocked=data == "release_blocked")  # type: ignore[union-attr]
             self._stop_wrist(command=True)
         elif kind == "open":
             self._grip_on = False

@@ -360,7 +360,7 @@ class _Trial:
                     {"t_s": round(self._t(), 4), "event": "tighten", "detail": line}
                 )
         elif kind == "hold":
-            loop.hold()
+            loop.hold(release_blocked=data == "release_blocked")
             self._stop_wrist(command=True)
         elif kind == "open":
             self.grip_on = False

@@ -179,6 +179,47 @@ def test_a_blocked_joint_without_contact_is_a_tracking_error_but_a_touching_one_
     assert EventKind.TRACKING_ERROR in [e.kind for e in events]
 
 
+def closed_on_something_too_light_to_count():
+    """A closing (unchecked, as grip control commands it) whose pinky an object stops 0.7 rad
+    short, its touch below the contact threshold; the thumb presses on it with contact."""
+    loop, hand, clock, events = make()
+    pinky, thumb = ACTUATED_JOINTS.index("pinky_mcp_pitch"), 1
+    hand.blocked = {pinky: float(hand.q[pinky]), thumb: float(hand.q[thumb])}
+    hand.contact[0] = 2.0  # the thumb's finger; the pinky reads nothing
+    target = LO + 0.9 * (HI - LO)
+    loop.set_target(target, check_tracking=False)
+    run(loop, clock, 3000)
+    assert loop.commanded[pinky] - hand.q[pinky] > 0.5  # driven on, far past where it is
+    assert EventKind.TRACKING_ERROR not in [e.kind for e in events]
+    return loop, hand, clock, events, pinky, thumb, target
+
+
+def test_holding_a_closing_the_grip_gave_up_on_stops_driving_the_blocked_finger() -> None:
+    loop, hand, clock, events, pinky, thumb, target = closed_on_something_too_light_to_count()
+    loop.hold(release_blocked=True)
+    run(loop, clock, 3000)
+    assert EventKind.TRACKING_ERROR not in [e.kind for e in events]
+    q = loop.commanded
+    assert q[pinky] == pytest.approx(hand.q[pinky], abs=1e-9)  # held where it is
+    assert q[thumb] == pytest.approx(target[thumb], abs=1e-9)  # in contact: still pressing
+    free = [j for j in range(7) if j not in (pinky, thumb)]
+    assert np.allclose(q[free], target[free], atol=1e-9)  # the others where they were sent
+    # Holding the measured pinky, the next checked motion starts from where the hand is.
+    loop.set_target(loop.commanded)
+    run(loop, clock, 200)
+    assert EventKind.TRACKING_ERROR not in [e.kind for e in events]
+
+
+def test_a_plain_hold_keeps_every_command_and_a_blocked_free_finger_faults() -> None:
+    # The rule for the other holds (an object that moved, a fault): nothing is let go, not
+    # even a finger whose contact reading dropped for a moment while it presses.
+    loop, _, clock, events, pinky, _, target = closed_on_something_too_light_to_count()
+    loop.hold()
+    run(loop, clock, 50)
+    assert loop.commanded[pinky] == pytest.approx(target[pinky], abs=1e-9)
+    assert EventKind.TRACKING_ERROR in [e.kind for e in events]
+
+
 def test_a_bad_target_is_refused_and_nothing_moves() -> None:
     loop, _hand, clock, events = make()
     before = loop.commanded

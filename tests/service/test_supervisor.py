@@ -325,6 +325,8 @@ def test_a_failed_grip_plans_again_and_never_opens() -> None:
     out = GripOutput(np.zeros(7), np.zeros(5), (), False, "contact on index only")
     acts = s.on_grip(out, 4 * MS)
     assert kinds(acts)[0] == "hold" and "open" not in kinds(acts)
+    # A finger the closing left blocked without contact is held where it is (ControlLoop).
+    assert acts[0].data == "release_blocked"
     assert s.mode == Mode.PERCEIVING  # the next scene decides the new plan
     assert "plan" in kinds(s.on_scene(scene(), 5 * MS))
 
