@@ -185,7 +185,16 @@ def _say(event: dict, t0: float) -> None:
         )
     elif kind == "first_command":
         extra = f"grasp request -> first joint command {event['latency_ms']:.1f} ms"
-    elif kind in ("grip", "fault", "worker_lost", "control", "gave_up", "out_of_reach"):
+    elif kind in (
+        "grip",
+        "fault",
+        "worker_lost",
+        "control",
+        "gave_up",
+        "out_of_reach",
+        "recovered",
+        "device_back",
+    ):
         extra = str(event.get("detail") or event.get("reason") or event.get("kind") or "")
     print(f"  {time.monotonic() - t0:6.2f} s  {kind:<14} {extra}")
 
@@ -222,12 +231,25 @@ def _grasp(client, cid: str, force: str) -> dict:
     while True:
         event = client.wait_event(lambda e: True, _GRASP_S, seen)
         seen = client.events.index(event, seen) + 1
-        if event.get("id") == cid or event["event"] in ("fault", "worker_lost"):
+        if event.get("id") == cid or event["event"] in (
+            "fault",
+            "worker_lost",
+            "recovered",
+            "device_back",
+        ):
             _say(event, t0)
         if event.get("id") == cid and event["event"] in ("holding", "gave_up", "out_of_reach"):
             return event
-        if event["event"] == "fault":
+        if event["event"] == "fault" and not _passes(event):
             return event
+        if event["event"] == "device_back":  # back elsewhere: the fault stays
+            return event
+
+
+def _passes(fault: dict) -> bool:
+    """A stale spell (the machine or the link stalled) is a fault the daemon recovers from by
+    itself once the hand's state flows again in place: the grasp goes on (`recovered`)."""
+    return str(fault.get("detail", "")).startswith("stale_state")
 
 
 def _lift_and_judge(client, settings: GraspdSettings, start: np.ndarray) -> bool:
