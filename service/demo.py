@@ -240,13 +240,13 @@ def _grasp(client, cid: str, force: str) -> dict:
             _say(event, t0)
         if event.get("id") == cid and event["event"] in ("holding", "gave_up", "out_of_reach"):
             return event
-        if event["event"] == "fault" and not _passes(event):
+        if event["event"] == "fault" and not _recovers_by_itself(event):
             return event
         if event["event"] == "device_back":  # back elsewhere: the fault stays
             return event
 
 
-def _passes(fault: dict) -> bool:
+def _recovers_by_itself(fault: dict) -> bool:
     """A stale spell (the machine or the link stalled) is a fault the daemon recovers from by
     itself once the hand's state flows again in place: the grasp goes on (`recovered`)."""
     return str(fault.get("detail", "")).startswith("stale_state")
