@@ -246,6 +246,7 @@ class Budgets:
     hand_plan_ms: float = field(metadata=bounds(gt=0.0, le=10000.0))
     wrist_plan_ms: float = field(metadata=bounds(gt=0.0, le=10000.0))
     ik_ms: float = field(metadata=bounds(gt=0.0, le=1000.0))
+    relaxed_plan_scale: float = field(metadata=bounds(ge=1.0, le=10.0))
 
     def check(self) -> Problems:
         if self.finger_plan_ms > self.hand_plan_ms:

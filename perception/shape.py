@@ -1174,19 +1174,28 @@ def _sizes_plausible(f: Primitive, lo: float, hi: float) -> bool:
     return all(lo <= s <= hi for s in sizes)
 
 
-# A cylinder's diameter over the widest extent of its points across its axis: a camera that
-# sees 90 deg of the circumference sees a chord of 0.71 diameters (ratio 1.41). A fit to a
-# flat cap and a sliver of side can make the cap a sliver of a far wider cylinder (67 mm radius
-# for a 28 mm cap, ratio 2.4).
+# A cylinder's or sphere's diameter over the widest extent of its points across its axis (a
+# sphere's: across the mean direction of its points from its centre): a camera that sees 90 deg
+# of the circumference sees a chord of 0.71 diameters (ratio 1.41), and a sphere from any
+# distance shows its whole disc unless something hides it. A fit to a flat cap and a sliver
+# of side can make the cap a sliver of a far wider cylinder (67 mm radius for a 28 mm cap,
+# ratio 2.4); the gently curved face of a rock fitted a 146 mm sphere to a 50 mm patch.
 _MAX_DIAMETER_OVER_EXTENT = 1.5
 
 
 def _footprint_plausible(f: Primitive, p: np.ndarray) -> bool:
-    """A cylinder is no wider than `_MAX_DIAMETER_OVER_EXTENT` times its points' widest
-    extent across its axis (over four directions 45 deg apart). True for other kinds."""
-    if f.kind != "cylinder":
+    """A cylinder or sphere is no wider than `_MAX_DIAMETER_OVER_EXTENT` times its points'
+    widest extent across its axis (over four directions 45 deg apart). True for boxes."""
+    if f.kind == "cylinder":
+        across = f.axes[:, :2]
+    elif f.kind == "sphere":
+        mean = (p - f.centre).mean(axis=0)
+        if not np.linalg.norm(mean) > 1e-9:
+            return True  # points all round the centre: the whole sphere is seen
+        across = np.column_stack(_perp_basis(_unit(mean)))
+    else:
         return True
-    local = (p - f.centre) @ f.axes[:, :2]
+    local = (p - f.centre) @ across
     c = math.sqrt(0.5)
     dirs = np.array([[1.0, 0.0], [0.0, 1.0], [c, c], [c, -c]])
     extent = float(np.ptp(local @ dirs.T, axis=0).max())

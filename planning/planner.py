@@ -31,8 +31,9 @@ The flow, each stage timed:
    (`planning.wrist.plan_wrist_path`).
 
 Budgets: the fingers share `budgets.finger_plan_ms` each and the plan `budgets.hand_plan_ms`
-(plus `wrist_plan_ms` for a planned wrist); a plan with nothing usable when its budget is spent
-is `PlanningTimeout`.
+(plus `wrist_plan_ms` for a planned wrist), both `relaxed_plan_scale` times longer for a replan
+at relaxation 1 or 2, whose thumb grid is larger; a plan with nothing usable when its budget is
+spent is `PlanningTimeout`.
 
 Not thread-safe (one hand model); one planner per process.
 """
@@ -189,8 +190,10 @@ class GraspPlanner:
         s = self.settings
         tol = tolerances(s, request.relaxation)
         self._approach = request.wrist == "planned"
+        # A replan searches a larger thumb grid (`tolerances`), and has the time for it.
+        scale = s.budgets.relaxed_plan_scale if request.relaxation >= 1 else 1.0
         budget_s = (
-            s.budgets.hand_plan_ms
+            s.budgets.hand_plan_ms * scale
             + (s.budgets.wrist_plan_ms if request.wrist == "planned" else 0.0)
         ) / 1e3
         deadline = t0 + budget_s
@@ -257,7 +260,7 @@ class GraspPlanner:
             resting_tolerance_rad=s.params.grasp.resting_tolerance_rad,
         )
         base_job = FingerJob(
-            THUMB, problem, q0, params, s.budgets.finger_plan_ms / 1e3, request.seed
+            THUMB, problem, q0, params, s.budgets.finger_plan_ms * scale / 1e3, request.seed
         )
         self._base_job, self._deadline = base_job, deadline
         scenes: list[CollisionScene] = []

@@ -148,7 +148,8 @@ class FrameRecord:
 
 
 # A disturbance for staged tests: called every physics step with the world, the phase
-# ("grasp", "lift", "hold", "shake") and the phase's elapsed simulated seconds.
+# ("grasp", "release" and "guide" when told to move, "lift", "hold", "shake") and the phase's
+# elapsed simulated seconds.
 Disturb = Callable[[Any, str, float], None]
 
 
@@ -578,6 +579,9 @@ class _Trial:
         then the next grasp command is a new request, timed from its own first frame."""
         e = self.s.eval
         self.rec.terminal = None
+        self._release_before_moving()
+        if self.rec.terminal is not None:  # a fault while the hand opened
+            return
         start = self.world.wrist_pose()
         move = start[:3, :3] @ np.asarray(event.get("offset_m", (0.0, 0.0, 0.0)), dtype=float)
         length = float(np.linalg.norm(move))
@@ -595,6 +599,18 @@ class _Trial:
         self._carry("guide", e.guided_move_s, moved, [])
         # The new request's latency is its own (the first may have moved the fingers already).
         self.rec.first_frame_v = self.rec.first_command_v = None
+
+    def _release_before_moving(self) -> None:
+        """Before moving the hand, the person lets go of what the fingers touched: a failed
+        closing leaves them resting on the object, and a hand moved like that drags it along.
+        Only an explicit `release` opens the hand (docs/design.md), so the person sends one
+        and waits for the opening to end (a hand already open ends it at once)."""
+        _, actions = self.sup.on_command(Command("release", "person", None), self._now())
+        self._do(actions)
+        limit = self.s.eval.grasp_timeout_s
+        start = self._t()
+        while self.sup.mode == Mode.RELEASING and self._t() - start < limit:
+            self._step("release", self._t() - start)
 
     def _grasp_once(self) -> GraspOutcome:
         args = GraspArgs(None, self.spec.wrist, _force_of(self.s, self.spec.force))

@@ -623,6 +623,24 @@ def test_fit_best_takes_a_flat_patch_for_a_box_face() -> None:
     assert sorted(best.dims["size_observed"]) == [0.0, 1.0, 1.0]
 
 
+def test_fit_best_takes_no_sphere_far_wider_than_the_patch_it_saw() -> None:
+    """The gently curved face of a rock (random_urdfs/389, knocked over in a trial) fitted a
+    146 mm sphere to a 56 mm patch, its centre 7 cm behind the surface: the planner then told
+    the person to move the hand 11 cm the wrong way. A sphere shows its whole disc to a
+    camera: the sphere is refused, and the centre stays within the patch's own box."""
+    rng = np.random.default_rng(13)
+    r, c = 0.073, np.array([0.0, 0.0, -0.073 + 0.05])  # the patch's top at z = 0.05
+    d = unit(np.column_stack([rng.uniform(-0.45, 0.45, (3000, 2)), np.ones(3000)]))
+    points = c + r * d
+    points = points[np.max(np.abs(points[:, :2]), axis=1) < 0.028]
+    view = np.array([0.0, 0.0, 0.4])
+    assert fit_sphere(points).rms_m < 1e-4  # a sphere fits it, all the same
+    best = fit_best(points, UP, view)
+    assert best.kind != "sphere"
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    assert np.all(best.centre[:2] >= lo[:2] - 1e-6) and np.all(best.centre[:2] <= hi[:2] + 1e-6)
+
+
 def test_fit_best_with_too_few_points_is_none() -> None:
     points = np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]])
     best = fit_best(points, UP, np.zeros(3))

@@ -265,6 +265,33 @@ def test_a_spent_budget_is_a_planning_timeout(settings: GraspdSettings) -> None:
     assert result.stage == "fingers" and result.elapsed_ms > result.budget_ms
 
 
+@pytest.mark.parametrize("relaxation", [0, 1])
+def test_a_replan_has_the_longer_budget_its_larger_thumb_grid_needs(
+    settings: GraspdSettings, relaxation: int
+) -> None:
+    """Each finger's job and the plan get the configured budgets, times
+    `budgets.relaxed_plan_scale` at relaxation 1 (hand-computed from the config). (Relaxation
+    2 shares the rule, but plans the shape-based fallback first, which needs no budget.)"""
+    from planning.finger_jobs import run_finger_job
+
+    b = settings.budgets
+    scale = b.relaxed_plan_scale if relaxation >= 1 else 1.0
+    assert scale > 1.0 or relaxation == 0  # the default config does give replans more
+    budgets = []
+
+    def recording(state, job, clock=None):
+        budgets.append((job.finger, job.budget_s))
+        return run_finger_job(state, job, clock)
+
+    scene, _ = perceive_shot(settings)
+    planner = make_planner(settings, job_fn=recording, clock=JumpingClock(1.0))
+    result = planner.plan(scene, planner.model.neutral(), PlanRequest(relaxation=relaxation))
+    assert isinstance(result, PlanningTimeout)
+    assert result.budget_ms == pytest.approx(b.hand_plan_ms * scale)
+    finger_s = b.finger_plan_ms * scale / 1e3
+    assert budgets and all(t == pytest.approx(finger_s) for _, t in budgets)
+
+
 @pytest.fixture(scope="module")
 def pool(settings: GraspdSettings):
     with WorkerPool(

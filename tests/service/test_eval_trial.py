@@ -196,6 +196,35 @@ def test_a_person_who_moves_the_hand_as_told_out_of_reach_then_holds_it() -> Non
     assert result.guided_moves_mm == []
 
 
+def test_the_guided_person_opens_the_hand_before_moving_it() -> None:
+    """A failed closing leaves fingers resting on the object; moved like that, the hand
+    dragged random_urdfs/394 6 cm along. Staged: the fingers half closed, then the advice.
+    The person releases first (only `release` opens the hand): by the simulator's joint
+    readings the fingers are open when the move starts, and the supervisor said released."""
+    from service.eval.trial import _Trial, build_trial_world
+
+    at_move: list[np.ndarray] = []
+
+    def watch(world, phase: str, t: float) -> None:
+        if phase == "guide" and not at_move:
+            at_move.append(np.array(world.hand_state().positions_rad))
+
+    spec = TrialSpec("cylinder", "front")
+    world, placed, _ = build_trial_world(SETTINGS, spec, "tiny")
+    with world:
+        trial = _Trial(SETTINGS, spec, world, placed, watch, False)
+        trial.control.begin(world.hand_state())
+        half = (trial.model.lower_act + trial.model.upper_act) / 2
+        trial.control.set_target(half)
+        for _ in range(1500):
+            trial._step("grasp", 0.0)
+        closed = np.array(world.hand_state().positions_rad)
+        assert np.all(closed[3:] - trial.model.lower_act[3:] > 0.2)  # the curl fingers closed
+        trial._move_as_told({"offset_m": (-0.03, 0.0, 0.0)})
+    assert at_move and np.allclose(at_move[0], trial.sup.open_q, atol=0.05), at_move
+    assert [e["event"] for e in trial.rec.events][-2:] == ["release", "released"]
+
+
 def test_the_guided_person_moves_as_told_but_never_into_the_table() -> None:
     """The person's move, staged without a planner: told to go 3 cm along the palm's normal,
     the hand goes there (the simulator's own wrist pose is the truth); told to go 20 cm down,
