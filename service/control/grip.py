@@ -15,8 +15,10 @@ the limit and moves no further. Per finger:
   updates (contact lost, the object sliding out) has its force raised by `slip_step_n`, up to
   the strongest level, and is reported; it keeps pressing;
 - the verdict: closing is over when no finger is still closing; it holds with the thumb and
-  `min_fingers` in contact, declared once those fingers have come to rest (closing joint
-  slower than `settled_speed_rad_s`), that is once the squeeze has built up;
+  `min_fingers` in contact in all, or every finger of a grasp planned with fewer (a pinch of
+  the thumb and one finger, which the planner makes of a small object, is held when both
+  press), declared once those fingers have come to rest (closing joint slower than
+  `settled_speed_rad_s`), that is once the squeeze has built up;
 - faults: a finger with an over-current or over-temperature fault holds with
   `fault_force_scale` of its force (never zero: a fault never opens the hand).
 
@@ -73,6 +75,7 @@ class GripOutput:
     force_n: np.ndarray  # (5,) FINGERS order
     events: tuple[str, ...] = ()
     holding: bool = False  # closing is over and the grip holds (the thumb, min_fingers in all)
+    # (or every finger of a grasp planned with fewer)
     failed: str = ""  # closing is over and the grip does not hold: why
 
 
@@ -88,6 +91,7 @@ class GripController:
     _max_force: float = 0.0
     _updates: int = 0  # since close()
     _resumed: bool = False  # taken over by resume(), not started by close()
+    _needed: int = 0  # fingers in contact that hold (the thumb among them); set by close()
 
     def close(self, q_grasp: np.ndarray, fingers: tuple[str, ...], force_n: float) -> None:
         """Start closing `fingers` toward their planned touch in q_grasp (7,), pressing with
@@ -103,6 +107,9 @@ class GripController:
         )
         self._updates = 0
         self._resumed = False
+        # A grasp planned with fewer fingers than min_fingers holds with all of them (never
+        # with the thumb alone).
+        self._needed = max(2, min(self.settings.min_fingers, len(set(fingers))))
         for f in FINGERS:
             g = self._fingers[f] = _Finger()
             if f in fingers:
@@ -125,6 +132,7 @@ class GripController:
         )
         self._updates = 0
         self._resumed = True
+        self._needed = self.settings.min_fingers
         held = []
         for i, f in enumerate(FINGERS):
             g = self._fingers[f] = _Finger()
@@ -229,7 +237,7 @@ class GripController:
         if closing and not timed_out:
             return False, ""
         held = [f for f, p in phases.items() if p == Phase.HOLDING]
-        if "thumb" in held and len(held) >= self.settings.min_fingers:
+        if "thumb" in held and len(held) >= self._needed:
             # Holding once the pressing fingers have come to rest: until then the force is
             # still building, and an object lifted at once slides in the hand (2 cm measured).
             settling = any(self._fingers[f].moving for f in held)

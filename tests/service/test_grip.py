@@ -164,6 +164,32 @@ def test_a_finger_that_closes_to_its_target_without_contact_missed() -> None:
     assert out.holding and not out.failed  # the thumb and two fingers hold
 
 
+@pytest.mark.parametrize("pinch", [("thumb", "pinky"), ("thumb", "index")])
+def test_a_planned_pinch_holds_with_both_fingers_and_never_with_the_thumb_alone(pinch) -> None:
+    """The planner's small-object grasp of the thumb and one finger (below min_fingers, 3 in
+    all) holds when both press; the thumb alone, or the finger alone, does not."""
+    assert GRIP.min_fingers > len(pinch)
+    for touching, holds in ((pinch, True), (pinch[:1], False), (pinch[1:], False)):
+        g = GripController(GRIP, LO, HI)
+        g.close(Q_GRASP, pinch, FORCE)
+        q = Q_GRASP.copy()
+        for f in pinch:  # both closed as far as they go: closing is over
+            q[CLOSING_JOINT[f]] = min(
+                Q_GRASP[CLOSING_JOINT[f]] + GRIP.reach_rad, HI[CLOSING_JOINT[f]]
+            )
+        out = g.update(state(q, [3.0 if f in touching else 0.0 for f in FINGERS]))
+        out = g.update(state(q, [3.0 if f in touching else 0.0 for f in FINGERS]))
+        assert out.holding == holds, (touching, out)
+        assert holds or out.failed.startswith("contact on")
+    # A plan naming more fingers still needs min_fingers of them.
+    g = closing()
+    q = Q_GRASP.copy()
+    for f in ("middle", "ring"):  # they closed on air
+        q[CLOSING_JOINT[f]] = min(Q_GRASP[CLOSING_JOINT[f]] + GRIP.reach_rad, HI[CLOSING_JOINT[f]])
+    out = g.update(state(q, [3.0, 3.0, 0.0, 0.0, 0.0]))
+    assert not out.holding and out.failed == "contact on thumb, index only"
+
+
 def test_too_few_fingers_or_a_closing_that_never_ends_fails() -> None:
     g = closing()
     touch = np.array([0.0, 3.0, 0.0, 0.0, 0.0])  # only the index
