@@ -453,6 +453,7 @@ class SupervisorSettings:
     scene_fresh_ms: float = field(metadata=bounds(gt=0.0, le=60000.0))
     max_replans: int = field(metadata=bounds(ge=0, le=20))
     moved_bound_m: float = field(metadata=bounds(gt=0.0, le=0.5))
+    moved_frames: int = field(metadata=bounds(ge=1, le=100))
     plan_late_ms: float = field(metadata=bounds(gt=0.0, le=60000.0))
     slip_bound_m: float = field(metadata=bounds(gt=0.0, le=0.5))
     slip_frames: int = field(metadata=bounds(ge=1, le=100))

@@ -20,11 +20,11 @@ Rules a person relies on:
   `scene_fresh_ms` (by the camera frame's stamp), else waits for the next one.
 - Watchdog replanning: a failed plan (timeout, no feasible grasp, no object, a crashed
   planner), a plan later than `plan_late_ms`, the object moving more than `moved_bound_m`
-  while the hand approaches, or the control loop halting the motion (tracking bound,
-  unexpected contact): plan again on the latest scene (waiting for a newer one when the latest
-  was already tried), with relaxation 1 then 2 (the shape-based fallback first), at most
-  `max_replans` times; then give up, idle, holding. Out of reach is not retried: the person
-  must move, and the event says how far.
+  while the hand approaches (`moved_frames` frames running), or the control loop halting the
+  motion (tracking bound, unexpected contact): plan again on the latest scene (waiting for a
+  newer one when the latest was already tried), with relaxation 1 then 2 (the shape-based
+  fallback first), at most `max_replans` times; then give up, idle, holding. Out of reach is
+  not retried: the person must move, and the event says how far.
 - Holding, the object perceived more than `slip_bound_m` from where it was first seen gripped
   (in the hand frame), `slip_frames` frames running, is slip: the grip tightens (within its
   limits) and the event says so.
@@ -119,6 +119,7 @@ class Supervisor:
     _wrist_pending: bool = False
     _grip_centre: np.ndarray | None = None  # holding: where the object was in the hand
     _slipping: int = 0  # frames in a row with the object away from _grip_centre
+    _moved_frames: int = 0  # approaching: frames in a row with the object away from the plan's
     _fault_from: Mode = Mode.IDLE  # the mode a fault interrupted
     _waiting_since: int | None = None  # perceiving, or planning without a planner, since
     _release_ids: list[str] = field(default_factory=list)  # the releases the opening serves
@@ -217,8 +218,12 @@ class Supervisor:
         self._scene, self._scene_ns = scene, now_ns
         if self.mode == Mode.PERCEIVING and self._usable(scene, now_ns):
             return self._start_plan(now_ns, "scene")
-        if self.mode == Mode.APPROACHING and self._moved(scene):
-            return [Action("hold"), *self._replan(now_ns, "the object moved")]
+        if self.mode == Mode.APPROACHING:
+            # One frame is no evidence: an irregular object's fitted centre can flip 3 cm
+            # between frames (the primitive fit and its prior depth change with the view).
+            self._moved_frames = self._moved_frames + 1 if self._moved(scene) else 0
+            if self._moved_frames >= self.settings.moved_frames:
+                return [Action("hold"), *self._replan(now_ns, "the object moved")]
         if self.mode == Mode.HOLDING:
             return self._check_slip(scene)
         return []
@@ -407,6 +412,7 @@ class Supervisor:
         self._plan_ns = now_ns
         self._planned_scene = self._scene
         self._planned_stamp = int(getattr(self._scene, "stamp_ns", self._scene_ns))
+        self._moved_frames = 0
         self.mode = Mode.PLANNING
         self._plan = None
         relaxation = min(self._replans, 2)

@@ -174,8 +174,25 @@ def test_the_object_moving_during_the_approach_replans() -> None:
     data = to_planning(s)
     s.on_plan(data["attempt"], plan(), 2 * MS)
     assert s.on_scene(scene((0.05, 0.0, 0.14 + SUP.moved_bound_m / 2)), 3 * MS) == []
-    acts = s.on_scene(scene((0.05, 0.0, 0.14 + 2 * SUP.moved_bound_m)), 4 * MS)
+    away = (0.05, 0.0, 0.14 + 2 * SUP.moved_bound_m)
+    t = 4
+    for _ in range(SUP.moved_frames - 1):
+        assert s.on_scene(scene(away), t * MS) == [] and s.mode == Mode.APPROACHING
+        t += 1
+    acts = s.on_scene(scene(away), t * MS)
     assert kinds(acts)[:2] == ["hold", "plan"] and s.mode == Mode.PLANNING
+
+
+def test_a_centre_that_flips_between_two_fits_is_not_a_moving_object() -> None:
+    """Frame by frame, the perceived centre alternates between the plan's and one 3 cm off
+    (random_urdfs/629 standing still): the approach goes on."""
+    assert SUP.moved_frames >= 2
+    s = sup()
+    data = to_planning(s)
+    s.on_plan(data["attempt"], plan(), 2 * MS)
+    for k in range(10):
+        centre = (0.05, 0.0, 0.14 + (0.03 if k % 2 == 0 else 0.0))
+        assert s.on_scene(scene(centre), (3 + k) * MS) == [] and s.mode == Mode.APPROACHING
 
 
 def test_the_world_frame_decides_when_the_wrist_moves() -> None:
