@@ -190,6 +190,28 @@ def test_a_planned_pinch_holds_with_both_fingers_and_never_with_the_thumb_alone(
     assert not out.holding and out.failed == "contact on thumb, index only"
 
 
+def test_fingers_that_felt_the_object_and_lost_it_hold_nothing() -> None:
+    """Every finger felt contact, then the object was squeezed out of the grip: the
+    contacts fell to zero and the fingers came to rest. That is a failed grip, not holding
+    (random_urdfs/629 was declared held with no finger on it). A finger that lost contact
+    but still moves presses on: the verdict waits for it."""
+    g = closing()
+    contact = [3.0 if f in USED else 0.0 for f in FINGERS]
+    g.update(state(Q_GRASP, contact))  # all four felt it: holding phase
+    moving = state(Q_GRASP, (0, 0, 0, 0, 0))
+    moving.velocities_rad_s[:] = 1.0  # closing in after the lost object
+    for _ in range(GRIP.slip_ticks + 1):
+        out = g.update(moving)
+    assert not out.holding and not out.failed  # still pressing on
+    for _ in range(2):
+        out = g.update(state(Q_GRASP, (0, 0, 0, 0, 0)))  # at rest, nothing felt
+    assert not out.holding
+    assert out.failed.startswith("contact on no finger only; contact lost on thumb")
+    # Contact back on three of them, the fourth still lost: that holds.
+    out = g.update(state(Q_GRASP, [3.0, 3.0, 3.0, 0.0, 0.0]))
+    assert out.holding and not out.failed
+
+
 def test_too_few_fingers_or_a_closing_that_never_ends_fails() -> None:
     g = closing()
     touch = np.array([0.0, 3.0, 0.0, 0.0, 0.0])  # only the index
