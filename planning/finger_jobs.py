@@ -46,6 +46,10 @@ THUMB_CLOSING_JOINT = 1
 THUMB_EDGE_RESOLUTION_RAD = 0.02
 # The thumb's RRT* steers at most this far per step (its box is about 2.3 rad across).
 THUMB_STEP_RAD = 0.25
+# A thumb resting on the object (a failed closing) backs off along its closing joint, in steps
+# of this, at most this far, before its path is planned.
+THUMB_BACK_OFF_STEP_RAD = 0.05
+THUMB_BACK_OFF_MAX_RAD = 0.6
 
 
 @dataclass(frozen=True)
@@ -328,12 +332,24 @@ def thumb_path(
     start, goal = problem.start, problem.goal
     assert problem.edges_valid is not None and goal is not None
     ends_valid = problem.state_valid(np.stack([start, goal]))
-    if not ends_valid[0]:
-        return None, "the thumb touches something at its current joints"
     if not ends_valid[1]:
         return None, "the thumb's pre-shape touches something"
+    here = start
+    if not ends_valid[0]:
+        # After a failed closing the thumb may rest on the object: it backs off the way it
+        # came (its closing joint opened), and the path starts where it is free.
+        closing = list(model.fingers[THUMB].actuated_index).index(THUMB_CLOSING_JOINT)
+        backed_off = thumb_back_off(problem, closing, model.lower_act[THUMB_CLOSING_JOINT])
+        if backed_off is None:
+            return None, "the thumb touches something at its current joints"
+        start = backed_off
+        problem = dataclasses.replace(problem, start=backed_off)
+
+    def from_here(path: np.ndarray) -> np.ndarray:
+        return path if start is here else np.vstack([here, path])
+
     if problem.edges_valid(start[None], goal[None])[0]:
-        return np.stack([start, goal]), ""
+        return from_here(np.stack([start, goal])), ""
     if budget_s <= 0.0:
         return None, "no time left for the thumb's RRT*"
     result = plan(
@@ -345,7 +361,20 @@ def thumb_path(
     )
     if not result.solved or result.path is None:
         return None, f"RRT* found no thumb path ({result.reason})"
-    return np.array(result.path), ""
+    return from_here(np.array(result.path)), ""
+
+
+def thumb_back_off(problem: RRTStarProblem, closing: int, lower: float) -> np.ndarray | None:
+    """The first free thumb state (3,) from the start with its closing joint (coordinate
+    `closing`) opened in THUMB_BACK_OFF_STEP_RAD steps, at most THUMB_BACK_OFF_MAX_RAD and
+    not past `lower`; None when there is none."""
+    start = np.asarray(problem.start, dtype=np.float64)
+    steps = round(THUMB_BACK_OFF_MAX_RAD / THUMB_BACK_OFF_STEP_RAD)
+    opened = start[closing] - THUMB_BACK_OFF_STEP_RAD * np.arange(1, steps + 1)
+    states = np.repeat(start[None], steps, axis=0)
+    states[:, closing] = np.maximum(opened, lower)
+    ok = np.flatnonzero(problem.state_valid(states))
+    return None if len(ok) == 0 else states[ok[0]]
 
 
 def _thumb(

@@ -21,9 +21,11 @@ from planning.closing import finger_probes, sweep
 from planning.fallback import primitive_surface
 from planning.finger_jobs import (
     THUMB,
+    THUMB_CLOSING_JOINT,
     FingerJob,
     JobParams,
     run_finger_job,
+    thumb_path,
     thumb_problem,
     worker_state,
 )
@@ -209,6 +211,50 @@ def test_the_thumb_job_on_a_cylinder() -> None:
         # The problem RRT* would solve is the same query.
         prob = thumb_problem(MODEL, STATE.probes[THUMB], world, MODEL.neutral(), c.q_preshape)
         assert np.allclose(prob.goal, c.q_preshape[:3])
+
+
+def test_a_thumb_resting_on_the_object_backs_off_the_way_it_came() -> None:
+    """After a failed closing the thumb rests on the object, and a replan starts there. Its
+    path first opens the closing joint until free, then goes on as any path does. Truth: the
+    analytic cylinder, and the thumb's capsules posed by FK."""
+    centre = np.asarray(SETTINGS.workspace.nominal_grasp_centre_m)
+    prim, truth = cylinder(centre)
+    p = problem(prim)
+    out = run_finger_job(STATE, FingerJob(THUMB, p, MODEL.neutral(), PARAMS, budget_s=1.0))
+    links = MODEL.fingers[THUMB].links
+    upper = MODEL.upper_act[THUMB_CLOSING_JOINT]
+    resting = next(  # a candidate pressed on 0.03 rad into the object
+        q
+        for c in out.candidates
+        if (q := np.array(c.q_grasp))[THUMB_CLOSING_JOINT] + 0.03 <= upper
+        and capsule_gap(q + 0.03 * np.eye(7)[THUMB_CLOSING_JOINT], truth, links) < 0.0
+    )
+    resting[THUMB_CLOSING_JOINT] += 0.03
+    path, why = thumb_path(
+        MODEL,
+        STATE.probes[THUMB],
+        STATE.world_for(p),
+        resting,
+        MODEL.neutral(),  # back to the open thumb
+        SETTINGS.planning.rrt,
+        budget_s=1.0,
+        seed=0,
+    )
+    assert path is not None, why
+    assert np.allclose(path[0], resting[:3]) and np.allclose(path[-1], MODEL.neutral()[:3])
+    first = path[1] - path[0]
+    assert first[THUMB_CLOSING_JOINT] < 0.0 and np.allclose(np.delete(first, 1), 0.0)
+    q = resting.copy()
+    gaps = []
+    for s in np.linspace(0.0, 1.0, 20):  # backing off, the thumb only comes out of it
+        q[:3] = path[0] + s * first
+        gaps.append(capsule_gap(q, truth, links))
+    assert np.all(np.diff(gaps) >= -1e-5)
+    assert gaps[-1] > 0.0
+    for a, b in itertools.pairwise(path[1:]):
+        for s in np.linspace(0.0, 1.0, max(2, int(np.linalg.norm(b - a) / 0.005))):
+            q[:3] = a + s * (b - a)
+            assert capsule_gap(q, truth, links) > -3e-4
 
 
 def test_probes_cover_every_capsule_of_the_finger() -> None:
