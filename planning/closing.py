@@ -36,7 +36,7 @@ Pure: arrays in, frozen dataclasses out.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,6 +56,8 @@ _MOTION_STEP_RAD = 1e-4
 # lever), first in ADVANCE_STEPS steps, then FINE_SAMPLES within the touching step.
 ADVANCE_RAD = 0.15
 ADVANCE_STEPS = 8
+# `close_limits` samples a closing joint this far apart (about 2 mm at a fingertip).
+CLOSE_LIMIT_STEP_RAD = 0.02
 # Step of the distance field's gradient (the contact normal), metres.
 _GRADIENT_STEP_M = 1e-4
 
@@ -531,6 +533,35 @@ def _contacts(
     if len(missing):
         normal[missing] = np.asarray(normals_at(contact[missing]), dtype=np.float64)
     return contact, normal
+
+
+def close_limits(
+    model: HandModel,
+    probes: Mapping[str, FingerProbes],
+    world: ContactWorld,
+    q: np.ndarray,
+    joints: Mapping[str, int],
+    margin_m: float,
+    step_rad: float = CLOSE_LIMIT_STEP_RAD,
+) -> np.ndarray:
+    """(7,) the joint limits, with each finger's closing joint (`joints`: finger -> index)
+    lowered to the last angle before its links come within `margin_m` of the environment
+    (the support plane, the obstacles; not the target) as it closes on from q, sampled every
+    `step_rad`. At q itself when q is that near already; the joint's limit when nothing is
+    in the way."""
+    q = np.asarray(q, dtype=np.float64)
+    limit = np.array(model.upper_act, dtype=np.float64)
+    for f, j in joints.items():
+        angles = np.arange(q[j], limit[j], step_rad)
+        if len(angles) == 0:
+            continue
+        qs = np.repeat(q[None], len(angles), axis=0)
+        qs[:, j] = angles
+        gaps = world.environment_gaps(probe_points(model, probes[f], qs), probes[f].radius)
+        blocked = np.flatnonzero(gaps <= margin_m)
+        if len(blocked):
+            limit[j] = angles[max(int(blocked[0]) - 1, 0)]
+    return limit
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:

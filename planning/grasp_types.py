@@ -94,7 +94,9 @@ class GraspPlan:
     when the wrist is fixed). thumb_path: (k, 7) joint waypoints from q_start to q_preshape (the
     thumb's RRT* path, the other fingers moving alongside). preshape_trajectory runs q_start ->
     q_preshape through thumb_path; close_trajectory q_preshape -> q_grasp. The execution order
-    is preshape, wrist path, close. timings_ms holds each stage and "total".
+    is preshape, wrist path, close. timings_ms holds each stage and "total". close_limit_rad:
+    how far grip control may close each finger past q_grasp looking for the object, short of
+    the environment (the support, the obstacles).
     """
 
     ok: ClassVar[bool] = True
@@ -113,6 +115,7 @@ class GraspPlan:
     timings_ms: Mapping[str, float]
     relaxation: int = 0
     notes: tuple[str, ...] = ()
+    close_limit_rad: np.ndarray | None = None  # (7,) grip control closes no further (None: limits)
 
     @property
     def actuated_rad(self) -> dict[str, float]:

@@ -50,11 +50,13 @@ import numpy as np
 
 from config.schema import PlanningSettings
 from perception.types import Primitive, SceneModel
+from planning.closing import close_limits
 from planning.collision import PALM, TARGET, TARGET_PRIMITIVE, CollisionScene, plane_to_hand
 from planning.fallback import FallbackGrasp, fallback_grasp, primitive_problem
 from planning.finger_jobs import (
     CURL_FINGERS,
     THUMB,
+    THUMB_CLOSING_JOINT,
     Candidate,
     FingerJob,
     FingerOutcome,
@@ -365,6 +367,7 @@ class GraspPlanner:
             wrist_path = np.asarray(wplan.poses)
 
         fingers = self._finger_plans(choice, problem, tol.touch_m)
+        close_limit = self._close_limits(choice, problem)
         timings["total"] = (self._clock() - t0) * 1e3
         return GraspPlan(
             mode=choice.mode,  # type: ignore[arg-type]
@@ -382,6 +385,7 @@ class GraspPlanner:
             timings_ms={k: round(v, 3) for k, v in timings.items()},
             relaxation=request.relaxation,
             notes=tuple(dict.fromkeys(notes + list(choice.notes))),
+            close_limit_rad=readonly(close_limit),
         )
 
     # --- stages ----------------------------------------------------------------------------
@@ -738,6 +742,24 @@ class GraspPlanner:
             waypoints.append(q)
         waypoints[-1] = q_pre  # exactly the pre-shape (the path ends on its thumb joints)
         return self._trajectory(q0, waypoints), np.vstack([q0, *waypoints])
+
+    def _close_limits(self, choice: _Choice, problem: GraspProblem) -> np.ndarray:
+        """(7,) how far grip control may close each used finger: grip control closes past
+        the planned touch to find the object's unseen back, and a low contact's reach ran the
+        thumb into the table (random_urdfs/394). See `planning.closing.close_limits`."""
+        used = [f for f in FINGER_ORDER if choice.chosen.get(f) is not None]
+        joints = {
+            f: THUMB_CLOSING_JOINT if f == THUMB else self.model.fingers[f].actuated_index[0]
+            for f in used
+        }
+        return close_limits(
+            self.model,
+            {f: self._state.probes[f] for f in used},
+            self._state.world_for(problem),
+            np.asarray(choice.q_grasp, dtype=np.float64),
+            joints,
+            self.settings.params.clearance_margin_m,
+        )
 
     def _finger_plans(
         self, choice: _Choice, problem: GraspProblem, touch_m: float

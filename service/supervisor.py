@@ -371,7 +371,8 @@ class Supervisor:
     def _close(self) -> list[Action]:
         self.mode = Mode.CLOSING
         fingers = tuple(f for f, fp in self._plan.fingers.items() if fp.touching)
-        grip = (np.asarray(self._plan.q_grasp), fingers, self._request["force_n"])
+        limit = getattr(self._plan, "close_limit_rad", None)
+        grip = (np.asarray(self._plan.q_grasp), fingers, self._request["force_n"], limit)
         return [Action("grip", grip), self._event("closing", fingers=list(fingers))]
 
     def _state_back(self, event: ControlEvent, now_ns: int) -> list[Action]:

@@ -94,15 +94,31 @@ class GripController:
     _updates: int = 0  # since close()
     _resumed: bool = False  # taken over by resume(), not started by close()
     _needed: int = 0  # fingers in contact that hold (the thumb among them); set by close()
+    _cap: np.ndarray | None = None  # no target past this (7,): the plan's limit, the joints'
 
-    def close(self, q_grasp: np.ndarray, fingers: tuple[str, ...], force_n: float) -> None:
+    def close(
+        self,
+        q_grasp: np.ndarray,
+        fingers: tuple[str, ...],
+        force_n: float,
+        limit_rad: np.ndarray | None = None,
+    ) -> None:
         """Start closing `fingers` toward their planned touch in q_grasp (7,), pressing with
-        force_n each; the other fingers keep q_grasp's joints (the plan leaves them open)."""
+        force_n each; the other fingers keep q_grasp's joints (the plan leaves them open).
+        No target goes past `limit_rad` (7,), the plan's bound short of the environment (a
+        finger reaching on for the object must not close into the table), nor past the
+        joint limits."""
         if not np.isfinite(force_n) or force_n <= 0.0:
             raise ValueError(f"force_n must be finite and > 0, got {force_n}")
         unknown = [f for f in fingers if f not in FINGERS]
         if unknown:
             raise ValueError(f"unknown fingers {unknown}")
+        self._cap = np.array(self.joint_upper, dtype=np.float64)
+        if limit_rad is not None:
+            limit = np.asarray(limit_rad, dtype=np.float64)
+            if limit.shape != self._cap.shape or not np.all(np.isfinite(limit)):
+                raise ValueError(f"limit_rad must be 7 finite angles, got {limit_rad!r}")
+            self._cap = np.maximum(np.minimum(self._cap, limit), self.joint_lower)
         self._max_force = max(max(self.settings.levels_n.values()), force_n)
         self._targets = np.clip(
             np.array(q_grasp, dtype=np.float64), self.joint_lower, self.joint_upper
@@ -117,9 +133,8 @@ class GripController:
             if f in fingers:
                 g.phase, g.force_n = Phase.CLOSING, float(force_n)
                 j = CLOSING_JOINT[f]
-                self._targets[j] = min(
-                    self._targets[j] + self.settings.reach_rad, self.joint_upper[j]
-                )
+                reach = min(self._targets[j] + self.settings.reach_rad, self._cap[j])
+                self._targets[j] = max(reach, self._targets[j])
 
     def resume(self, state: HandState, force_n: float) -> tuple[str, ...]:
         """Take over a grip found in place (the daemon restarted while the hand held
@@ -134,6 +149,7 @@ class GripController:
         )
         self._updates = 0
         self._resumed = True
+        self._cap = np.array(self.joint_upper, dtype=np.float64)
         self._needed = self.settings.min_fingers
         held = []
         for i, f in enumerate(FINGERS):
@@ -160,9 +176,7 @@ class GripController:
             before = g.force_n
             g.force_n = min(g.force_n + self.settings.slip_step_n, self._max_force)
             j = CLOSING_JOINT[f]
-            self._targets[j] = min(
-                self._targets[j] + 0.5 * self.settings.press_rad, self.joint_upper[j]
-            )
+            self._targets[j] = min(self._targets[j] + 0.5 * self.settings.press_rad, self._cap[j])
             changed.append(f"{f}: force {before:.1f} -> {g.force_n:.1f} N")
         return changed
 
@@ -183,7 +197,7 @@ class GripController:
                 g.phase = Phase.HOLDING
                 # Press on from where the contact was felt, not from the plan's guess of it.
                 self._targets[j] = min(
-                    float(state.positions_rad[j]) + self.settings.press_rad, self.joint_upper[j]
+                    float(state.positions_rad[j]) + self.settings.press_rad, self._cap[j]
                 )
                 events.append(f"{f}: contact {c:.1f} N")
             elif g.phase == Phase.CLOSING and (
@@ -198,7 +212,7 @@ class GripController:
                     before = g.force_n
                     g.force_n = min(g.force_n + self.settings.slip_step_n, self._max_force)
                     self._targets[j] = min(
-                        self._targets[j] + 0.5 * self.settings.press_rad, self.joint_upper[j]
+                        self._targets[j] + 0.5 * self.settings.press_rad, self._cap[j]
                     )
                     events.append(
                         f"{f}: slip (contact {c:.1f} N), force {before:.1f} -> {g.force_n:.1f} N"

@@ -635,8 +635,8 @@ class Daemon:
         elif kind == "stop_wrist":
             self._stop_wrist(command=True)
         elif kind == "grip":
-            q_grasp, fingers, force_n = data
-            self._grip.close(q_grasp, fingers, force_n)
+            q_grasp, fingers, force_n, limit = data
+            self._grip.close(q_grasp, fingers, force_n, limit)
             self._grip_on = True
         elif kind == "tighten":
             for line in self._grip.tighten():

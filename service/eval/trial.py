@@ -352,8 +352,8 @@ class _Trial:
         elif kind == "stop_wrist":
             self._stop_wrist(command=True)
         elif kind == "grip":
-            q_grasp, fingers, force_n = data
-            self.grip.close(q_grasp, fingers, force_n)
+            q_grasp, fingers, force_n, limit = data
+            self.grip.close(q_grasp, fingers, force_n, limit)
             self.grip_on = True
         elif kind == "tighten":
             for line in self.grip.tighten():

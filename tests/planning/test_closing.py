@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from config import load_settings, urdf_path
 from perception.bvh import BVH
 from perception.types import Plane, Primitive
-from planning.closing import finger_probes, sweep
+from planning.closing import CLOSE_LIMIT_STEP_RAD, close_limits, finger_probes, sweep
 from planning.fallback import primitive_surface
 from planning.finger_jobs import (
     THUMB,
@@ -165,6 +165,57 @@ def test_the_table_first_blocks_the_finger() -> None:
     wall = Plane(np.array([-1.0, 0.0, 0.0]), 0.03, 100)
     stop = index_stop(prim, wall)
     assert stop.blocked_by == "environment" and not stop.touched
+
+
+def plane_gap(q: np.ndarray, plane: Plane, links: tuple[str, ...]) -> float:
+    """The named links' capsules' smallest distance to the plane (a capsule's is at one of
+    its segment's ends), by FK on the URDF's capsules."""
+    shape = MODEL.hand_shape(q)
+    link_of = [s[0] for s in MODEL._shapes if s[1] == "capsule"]
+    gap = np.inf
+    for link, a, b, r in zip(link_of, shape.seg_a, shape.seg_b, shape.radii, strict=True):
+        if link in links:
+            gap = min(gap, float(min(plane.signed_distance(np.stack([a, b])))) - r)
+    return gap
+
+
+@pytest.mark.parametrize("roll", [0.0, 0.6, 1.13])
+def test_a_finger_may_close_past_its_touch_only_short_of_the_table(roll: float) -> None:
+    """Grip control closes past the planned touch; `close_limits` stops each finger short of
+    the environment. Truth: the table as the plane y = 0.06 in the hand frame (the hand base
+    6 cm above it, hand y down), and the capsules posed by FK: free by the margin at the
+    limit, within it a few steps later, or the joint's own limit when nothing is in the way."""
+    table = Plane(np.array([0.0, -1.0, 0.0]), 0.06, 100)
+    prim, _ = box((0.06, 0.02, 0.15), (0.03, 0.03, 0.03))
+    p = problem(prim, table)
+    q = MODEL.neutral()
+    q[0], q[THUMB_CLOSING_JOINT] = roll, 0.6
+    for f in ("index", "pinky"):
+        q[MODEL.fingers[f].actuated_index[0]] = 0.3
+    joints = {
+        THUMB: THUMB_CLOSING_JOINT,
+        **{f: MODEL.fingers[f].actuated_index[0] for f in ("index", "pinky")},
+    }
+    margin = 0.005
+    limit = close_limits(MODEL, STATE.probes, STATE.world_for(p), q, joints, margin)
+    bound = 0
+    for f, j in joints.items():
+        links = MODEL.fingers[f].links
+        at = q.copy()
+        at[j] = limit[j]
+        assert plane_gap(at, table, links) > margin - 5e-4, f
+        if limit[j] < MODEL.upper_act[j]:
+            bound += 1
+            at[j] = min(limit[j] + 3 * CLOSE_LIMIT_STEP_RAD, MODEL.upper_act[j])
+            assert plane_gap(at, table, links) <= margin + 5e-4, f
+        else:
+            for theta in np.linspace(q[j], MODEL.upper_act[j], 40):
+                at[j] = theta
+                assert plane_gap(at, table, links) > margin - 5e-4, (f, theta)
+    others = [k for k in range(7) if k not in joints.values()]
+    assert np.array_equal(limit[others], MODEL.upper_act[others])
+    if roll > 1.0:
+        assert bound >= 1  # the thumb rolled down to the table: its limit binds
 
 
 def test_nothing_in_reach_closes_fully() -> None:

@@ -52,6 +52,30 @@ def test_closing_aims_past_the_planned_touch_with_the_force_limit() -> None:
     assert not out.holding
 
 
+def test_no_target_goes_past_the_plans_limit_closing_pressing_or_tightening() -> None:
+    """The plan bounds each finger short of the table (`GraspPlan.close_limit_rad`): the
+    reach past the touch, the press past the contact, a slip's and a tighten's step all stop
+    there. Without a limit the reach is the configured reach_rad."""
+    limit = HI.copy()
+    j = CLOSING_JOINT["thumb"]
+    limit[j] = Q_GRASP[j] + 0.1  # the table 0.1 rad past the planned touch
+    g = GripController(GRIP, LO, HI)
+    g.close(Q_GRASP, USED, FORCE, limit)
+    out = g.update(state(Q_GRASP - 0.2))
+    assert out.targets_rad[j] == pytest.approx(limit[j])
+    contact = [3.0 if f in USED else 0.0 for f in FINGERS]
+    out = g.update(state(limit, contact))  # it felt something at the limit: the press
+    assert out.targets_rad[j] <= limit[j] + 1e-12
+    for _ in range(GRIP.slip_ticks + 1):
+        out = g.update(state(limit, (0, 3.0, 3.0, 3.0, 0)))  # the thumb slips
+    g.tighten()
+    assert g.update(state(limit, contact)).targets_rad[j] <= limit[j] + 1e-12
+    free = closing().update(state(Q_GRASP - 0.2))
+    assert free.targets_rad[j] == pytest.approx(min(Q_GRASP[j] + GRIP.reach_rad, HI[j]))
+    with pytest.raises(ValueError, match="limit_rad"):
+        GripController(GRIP, LO, HI).close(Q_GRASP, USED, FORCE, np.full(7, np.nan))
+
+
 def test_contact_anchors_the_press_where_the_finger_felt_it() -> None:
     g = closing()
     felt = Q_GRASP.copy()

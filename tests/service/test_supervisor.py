@@ -81,7 +81,7 @@ def test_a_grasp_runs_through_every_mode_to_holding() -> None:
     assert s.mode == Mode.APPROACHING and "follow" in kinds(acts)
     acts = s.on_control(event(EventKind.TARGET_REACHED), 3 * MS)
     (grip,) = [a for a in acts if a.kind == "grip"]
-    _, fingers, force = grip.data
+    _, fingers, force, _ = grip.data
     assert "pinky" not in fingers and force == SETTINGS.grip.levels_n["firm"]
     assert s.mode == Mode.CLOSING
     s.on_grip(GripOutput(np.zeros(7), np.zeros(5), ("thumb: contact 3 N",), False), 4 * MS)
