@@ -18,9 +18,10 @@ the limit and moves no further. Per finger:
   `min_fingers` in contact in all, or every finger of a grasp planned with fewer (a pinch of
   the thumb and one finger, which the planner makes of a small object, is held when both
   press), declared once those fingers have come to rest (closing joint slower than
-  `settled_speed_rad_s`), that is once the squeeze has built up. A finger that felt contact,
-  then lost it (`slip_ticks` updates below half the threshold) and came to rest does not
-  count: the object left the grip while it closed;
+  `settled_speed_rad_s`), that is once the squeeze has built up, and while the thumb and
+  another finger still feel the object: fingers that felt contact, then lost it (`slip_ticks`
+  updates below half the threshold) and came to rest may rest on it too lightly to feel,
+  but with the thumb's or every finger's contact gone the object has left the grip;
 - faults: a finger with an over-current or over-temperature fault holds with
   `fault_force_scale` of its force (never zero: a fault never opens the hand).
 
@@ -254,15 +255,17 @@ class GripController:
             return False, ""
         held = [f for f, p in phases.items() if p == Phase.HOLDING]
         # A holding finger whose contact has gone (slip_ticks updates below half the
-        # threshold) and that has come to rest holds nothing: the object was squeezed out of
-        # the grip while it closed (random_urdfs/629: every contact gone, "holding" said).
+        # threshold) and that has come to rest may be resting on the object too lightly to
+        # feel (bars held by the thumb and index, the others at 0 N, are carried), or the
+        # object may have left the grip (random_urdfs/629: every contact gone, "holding"
+        # said). The grip holds while the thumb and another finger still feel it.
         lost = [
             f
             for f in held
             if self._fingers[f].quiet >= self.settings.slip_ticks and not self._fingers[f].moving
         ]
         touching = [f for f in held if f not in lost]
-        if "thumb" in touching and len(touching) >= self._needed:
+        if "thumb" in touching and len(touching) >= 2 and len(held) >= self._needed:
             # Holding once the pressing fingers have come to rest: until then the force is
             # still building, and an object lifted at once slides in the hand (2 cm measured).
             settling = any(self._fingers[f].moving for f in held)
@@ -271,9 +274,9 @@ class GripController:
             if self._resumed:
                 return False, ""  # a resumed grip with nothing in contact: nothing to close
             return False, "the grasp names no finger"
-        why = f"contact on {', '.join(touching) or 'no finger'} only"
+        why = f"contact on {', '.join(held) or 'no finger'} only"
         if lost:
-            why += f"; contact lost on {', '.join(lost)}"
+            why = f"contact on {', '.join(touching) or 'no finger'}; lost on {', '.join(lost)}"
         if closing:
             why += f"; {', '.join(closing)} still closing after {self._updates} updates"
         return False, why

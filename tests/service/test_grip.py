@@ -218,7 +218,8 @@ def test_fingers_that_felt_the_object_and_lost_it_hold_nothing() -> None:
     """Every finger felt contact, then the object was squeezed out of the grip: the
     contacts fell to zero and the fingers came to rest. That is a failed grip, not holding
     (random_urdfs/629 was declared held with no finger on it). A finger that lost contact
-    but still moves presses on: the verdict waits for it."""
+    but still moves presses on: the verdict waits for it. The thumb and one finger still
+    feeling it hold; the fingers without the thumb do not."""
     g = closing()
     contact = [3.0 if f in USED else 0.0 for f in FINGERS]
     g.update(state(Q_GRASP, contact))  # all four felt it: holding phase
@@ -230,10 +231,15 @@ def test_fingers_that_felt_the_object_and_lost_it_hold_nothing() -> None:
     for _ in range(2):
         out = g.update(state(Q_GRASP, (0, 0, 0, 0, 0)))  # at rest, nothing felt
     assert not out.holding
-    assert out.failed.startswith("contact on no finger only; contact lost on thumb")
-    # Contact back on three of them, the fourth still lost: that holds.
-    out = g.update(state(Q_GRASP, [3.0, 3.0, 3.0, 0.0, 0.0]))
+    assert out.failed.startswith("contact on no finger; lost on thumb")
+    # Contact back on the thumb and the index, the others resting too lightly to feel (the
+    # bars of random_urdfs held so): that holds.
+    out = g.update(state(Q_GRASP, [3.0, 3.0, 0.0, 0.0, 0.0]))
     assert out.holding and not out.failed
+    # The thumb's contact gone, the fingers' kept: nothing opposes them.
+    for _ in range(GRIP.slip_ticks + 1):
+        out = g.update(state(Q_GRASP, [0.0, 3.0, 3.0, 3.0, 0.0]))
+    assert not out.holding and out.failed.startswith("contact on index, middle, ring; lost on")
 
 
 def test_too_few_fingers_or_a_closing_that_never_ends_fails() -> None:
