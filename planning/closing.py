@@ -545,19 +545,26 @@ def close_limits(
     step_rad: float = CLOSE_LIMIT_STEP_RAD,
 ) -> np.ndarray:
     """(7,) the joint limits, with each finger's closing joint (`joints`: finger -> index)
-    lowered to the last angle before its links come within `margin_m` of the environment
-    (the support plane, the obstacles; not the target) as it closes on from q, sampled every
-    `step_rad`. At q itself when q is that near already; the joint's limit when nothing is
-    in the way."""
+    lowered to the last angle before its links come within `margin_m` of the support plane
+    as it closes on from q, sampled every `step_rad`. At q itself when q is that near
+    already; the joint's limit when nothing is in the way or there is no plane.
+
+    Only the support: past the planned touch a finger is inside the target's unseen back,
+    where perceived obstacles behind the target are no bound on it (in clutter, such a
+    limit stopped four fingers of five short of a block).
+    """
     q = np.asarray(q, dtype=np.float64)
     limit = np.array(model.upper_act, dtype=np.float64)
+    if world.plane_normal is None:
+        return limit
     for f, j in joints.items():
         angles = np.arange(q[j], limit[j], step_rad)
         if len(angles) == 0:
             continue
         qs = np.repeat(q[None], len(angles), axis=0)
         qs[:, j] = angles
-        gaps = world.environment_gaps(probe_points(model, probes[f], qs), probes[f].radius)
+        pts = probe_points(model, probes[f], qs)
+        gaps = (pts @ world.plane_normal + world.plane_offset - probes[f].radius).min(axis=1)
         blocked = np.flatnonzero(gaps <= margin_m)
         if len(blocked):
             limit[j] = angles[max(int(blocked[0]) - 1, 0)]

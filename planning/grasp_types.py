@@ -96,7 +96,7 @@ class GraspPlan:
     q_preshape through thumb_path; close_trajectory q_preshape -> q_grasp. The execution order
     is preshape, wrist path, close. timings_ms holds each stage and "total". close_limit_rad:
     how far grip control may close each finger past q_grasp looking for the object, short of
-    the environment (the support, the obstacles).
+    the support plane.
     """
 
     ok: ClassVar[bool] = True

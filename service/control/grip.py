@@ -106,7 +106,7 @@ class GripController:
     ) -> None:
         """Start closing `fingers` toward their planned touch in q_grasp (7,), pressing with
         force_n each; the other fingers keep q_grasp's joints (the plan leaves them open).
-        No target goes past `limit_rad` (7,), the plan's bound short of the environment (a
+        No target goes past `limit_rad` (7,), the plan's bound short of the support (a
         finger reaching on for the object must not close into the table), nor past the
         joint limits."""
         if not np.isfinite(force_n) or force_n <= 0.0:
