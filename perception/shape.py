@@ -1179,7 +1179,7 @@ def _sizes_plausible(f: Primitive, lo: float, hi: float) -> bool:
 # of the circumference sees a chord of 0.71 diameters (ratio 1.41), and a sphere from any
 # distance shows its whole disc unless something hides it. A fit to a flat cap and a sliver
 # of side can make the cap a sliver of a far wider cylinder (67 mm radius for a 28 mm cap,
-# ratio 2.4); the gently curved face of a rock fitted a 146 mm sphere to a 50 mm patch.
+# ratio 2.4); the gently curved face of a rock fitted a 146 mm sphere to a 56 mm patch.
 _MAX_DIAMETER_OVER_EXTENT = 1.5
 
 
