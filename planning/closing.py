@@ -42,7 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from perception.bvh import BVH
-from perception.types import Primitive
+from perception.types import Plane, Primitive
 from planning.collision import CollisionScene
 from planning.hand_model import HandModel
 
@@ -538,7 +538,7 @@ def _contacts(
 def close_limits(
     model: HandModel,
     probes: Mapping[str, FingerProbes],
-    world: ContactWorld,
+    plane: Plane | None,
     q: np.ndarray,
     joints: Mapping[str, int],
     margin_m: float,
@@ -555,7 +555,7 @@ def close_limits(
     """
     q = np.asarray(q, dtype=np.float64)
     limit = np.array(model.upper_act, dtype=np.float64)
-    if world.plane_normal is None:
+    if plane is None:
         return limit
     for f, j in joints.items():
         angles = np.arange(q[j], limit[j], step_rad)
@@ -564,7 +564,7 @@ def close_limits(
         qs = np.repeat(q[None], len(angles), axis=0)
         qs[:, j] = angles
         pts = probe_points(model, probes[f], qs)
-        gaps = (pts @ world.plane_normal + world.plane_offset - probes[f].radius).min(axis=1)
+        gaps = (plane.signed_distance(pts) - probes[f].radius).min(axis=1)
         blocked = np.flatnonzero(gaps <= margin_m)
         if len(blocked):
             limit[j] = angles[max(int(blocked[0]) - 1, 0)]

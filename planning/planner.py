@@ -755,7 +755,7 @@ class GraspPlanner:
         return close_limits(
             self.model,
             {f: self._state.probes[f] for f in used},
-            self._state.world_for(problem),
+            problem.plane,
             np.asarray(choice.q_grasp, dtype=np.float64),
             joints,
             self.settings.params.clearance_margin_m,

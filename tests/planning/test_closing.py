@@ -197,7 +197,7 @@ def test_a_finger_may_close_past_its_touch_only_short_of_the_table(roll: float) 
         **{f: MODEL.fingers[f].actuated_index[0] for f in ("index", "pinky")},
     }
     margin = 0.005
-    limit = close_limits(MODEL, STATE.probes, STATE.world_for(p), q, joints, margin)
+    limit = close_limits(MODEL, STATE.probes, p.plane, q, joints, margin)
     bound = 0
     for f, j in joints.items():
         links = MODEL.fingers[f].links
