@@ -29,6 +29,7 @@ from perception.bvh import BVH
 from perception.types import Primitive
 from planning import ik
 from planning.closing import Stop
+from planning.completion import mirrored_completion
 from planning.finger_jobs import (
     THUMB,
     THUMB_CLOSING_JOINT,
@@ -100,12 +101,26 @@ def primitive_surface(primitive: Primitive, spacing_m: float = SURFACE_SPACING_M
     return local @ R.T + c, normals @ R.T
 
 
+def completed_problem(problem: GraspProblem) -> GraspProblem:
+    """A problem with no primitive (a free-form mesh) with its target completed by mirror
+    symmetry (`planning.completion`); the problem itself when no mirror plane can be placed."""
+    done = mirrored_completion(
+        problem.points, problem.normals, problem.camera_origin, problem.plane, problem.palm_limit_x
+    )
+    return problem if done is None else _with_target(problem, "completed", *done)
+
+
 def primitive_problem(problem: GraspProblem) -> GraspProblem:
     """The problem with the target replaced by its primitive's sampled surface."""
-    points, normals = primitive_surface(problem.primitive)
+    return _with_target(problem, "primitive", *primitive_surface(problem.primitive))
+
+
+def _with_target(
+    problem: GraspProblem, kind: str, points: np.ndarray, normals: np.ndarray
+) -> GraspProblem:
     return dataclasses.replace(
         problem,
-        key=problem.key + "/primitive",
+        key=f"{problem.key}/{kind}",
         points=readonly(points),
         normals=readonly(normals),
         bvh=BVH.build(points, problem.leaf_size),
@@ -114,11 +129,17 @@ def primitive_problem(problem: GraspProblem) -> GraspProblem:
 
 @dataclass(frozen=True, eq=False)
 class FallbackGrasp:
-    """Per finger the chosen candidate (None: the finger stays open), the kind, and why."""
+    """Per finger the chosen candidate (None: the finger stays open), the kind, and why.
+    `thumbs`: the thumb's alternatives, most opposed first, `chosen`'s thumb among them
+    (a power grasp has every opposed touch; the precision grasp its one IK solution).
+    `surface`: the problem the fingers were planned against (the primitive's sampled surface,
+    or a mesh's completed points), in which a thumb path still to plan must be planned."""
 
     kind: str  # "fallback_power" | "fallback_precision"
     chosen: dict[str, Candidate | None]
     notes: tuple[str, ...]
+    thumbs: tuple[Candidate, ...] = ()
+    surface: GraspProblem | None = None
 
 
 def object_extent(primitive: Primitive) -> float:
@@ -141,11 +162,18 @@ def fallback_grasp(
     ik_settings: IKSettings,
     ik_budget_ms: float,
     fingertip_radius_m: float,
+    opposition_cos: float = -1.0,
 ) -> FallbackGrasp:
     """The shape-based grasp for `problem` (module docstring). base_job supplies q_start, the
-    parameters and the budget; each finger runs the ordinary job against the primitive."""
-    # No primitive fits (a free-form mesh): the fingers close on the measured points instead.
-    prim = problem if problem.primitive.kind == "none" else primitive_problem(problem)
+    parameters and the budget; each finger runs the ordinary job against the primitive. A
+    power grasp's thumb must oppose the fingers' mean contact normal to `opposition_cos`
+    (-1: any touch will do)."""
+    # No primitive fits (a free-form mesh): the fingers close on the measured points and
+    # their mirror image, which stands for the unseen back.
+    if problem.primitive.kind == "none":
+        prim = completed_problem(problem)
+    else:
+        prim = primitive_problem(problem)
     precision = object_extent(problem.primitive) <= precision_max_extent_m
     curl = ("index", "middle") if precision else ("index", "middle", "ring", "pinky")
     chosen: dict[str, Candidate | None] = {f: None for f in ("ring", "pinky")}
@@ -160,22 +188,33 @@ def fallback_grasp(
         chosen[THUMB] = _precision_thumb(
             state, base_job, prim, contacts, ik_settings, ik_budget_ms, fingertip_radius_m, notes
         )
+        thumbs: tuple[Candidate, ...] = () if chosen[THUMB] is None else (chosen[THUMB],)
     else:
         out = run_finger_job(state, dataclasses.replace(base_job, finger=THUMB, problem=prim))
-        chosen[THUMB] = _most_opposed(list(out.candidates), contacts)
+        thumbs = tuple(most_opposed(list(out.candidates), contacts, opposition_cos))
+        chosen[THUMB] = thumbs[0] if thumbs else None
         if not out.candidates:
             notes.append(f"thumb: {out.note}")
+        elif not thumbs:
+            notes.append("thumb: no touch opposes the fingers' contacts")
     kind = "fallback_precision" if precision else "fallback_power"
-    return FallbackGrasp(kind, chosen, tuple(notes))
+    return FallbackGrasp(kind, chosen, tuple(notes), thumbs, prim)
 
 
-def _most_opposed(cands: list[Candidate], finger_stops) -> Candidate | None:
-    if not cands:
-        return None
+def most_opposed(cands: list[Candidate], finger_stops, opposition_cos: float) -> list[Candidate]:
+    """The thumb candidates whose contact normal is opposed, to at least `opposition_cos`, by
+    some finger's contact normal, most opposed first (all of them, in order, with no finger
+    to oppose). A thumb pressing on the top of an object the fingers hold at its side pins it
+    to the table, where it feels like a grip, and drops it the moment the hand lifts. The
+    best single finger counts, not the fingers' mean normal: the fallback's fingers often
+    land on two faces of a box (index on its back, the others on its end), and the thumb
+    pinching the back against the front is a grip the mean normal would not show."""
     if not finger_stops:
-        return cands[0]
-    mean_n = np.mean([s.normal_hand for s in finger_stops], axis=0)
-    return max(cands, key=lambda c: float(-c.stop.normal_hand @ mean_n))
+        return list(cands)
+    normals = np.array([s.normal_hand for s in finger_stops], dtype=np.float64)
+    scored = [(float(np.max(-normals @ c.stop.normal_hand)), c) for c in cands]
+    ranked = sorted((x for x in scored if x[0] >= opposition_cos), key=lambda x: -x[0])
+    return [c for _, c in ranked]
 
 
 def _precision_thumb(

@@ -32,7 +32,8 @@ class GraspProblem:
     `key` is unique per problem in this process, so a worker can keep the collision scenes of
     the problem it last saw and build them once for all the fingers it serves.
     `point_radius_m`: each perceived point stands for a ball this big (half the voxel size:
-    the measured surface between neighbouring points)."""
+    the measured surface between neighbouring points). `palm_limit_x`: the palm's front along
+    x, which the object cannot reach past (None: no such bound)."""
 
     key: str
     points: np.ndarray
@@ -45,6 +46,7 @@ class GraspProblem:
     grasp_T_hand: np.ndarray
     leaf_size: int
     point_radius_m: float = 0.0
+    palm_limit_x: float | None = None
 
     def contact_world(self, model: HandModel) -> ContactWorld:
         """The target and environment scenes of `planning.closing`, without inflation (the
@@ -198,4 +200,5 @@ def problem_from_scene(
         grasp_T_hand=readonly(T),
         leaf_size=leaf_size,
         point_radius_m=float(point_radius_m),
+        palm_limit_x=None if palm_limit_x is None else float(palm_limit_x),
     )

@@ -560,16 +560,38 @@ class GraspPlanner:
             s.params.ik,
             s.budgets.ik_ms,
             s.hand.fingertip_radius_m,
+            tol.opposition_cos,
         )
         notes.extend(fb.notes)
-        chosen = {f: fb.chosen.get(f) for f in (THUMB, *CURL_FINGERS)}
 
         def check(c: Mapping[str, Candidate | None]) -> tuple[str | None, _Choice | None]:
             sources = {f: "fallback" if x else "open" for f, x in c.items()}
             return self._check(c, sources, fb.kind, scene, q0, tol, separation=False)
 
-        choice, _ = drop_conflicting(chosen, check, 1, len(CURL_FINGERS) + 1)
-        return choice
+        # The thumb's touches in order of opposition, as the selection tries its candidates
+        # in score order; each set may drop conflicting curl fingers.
+        budget = s.params.grasp.max_combinations
+        tried = 0
+        for th in fb.thumbs:
+            if th.path is None:
+                left = self._deadline - self._clock()
+                if left <= 0.0:
+                    continue
+                surface = fb.surface if fb.surface is not None else problem
+                job = dataclasses.replace(base_job, finger=THUMB, problem=surface)
+                th = path_for(self._state, job, th, left, self._clock)
+                if th is None:
+                    continue
+            chosen = {f: fb.chosen.get(f) for f in CURL_FINGERS}
+            chosen[THUMB] = th
+            choice, used = drop_conflicting(chosen, check, 1, len(CURL_FINGERS) + 1)
+            tried += used
+            if choice is not None:
+                return choice
+            if tried >= budget:
+                notes.append(f"fallback: stopped after {budget} sets")
+                break
+        return None
 
     # --- consistency -----------------------------------------------------------------------
 
