@@ -774,6 +774,18 @@ class _Trial:
         return out
 
 
+def _touching(plan, field: str, digits: int) -> dict[str, list[float]]:
+    """Per touching finger of the plan, its FingerPlan `field` (a 3-vector), rounded."""
+    if plan is None:
+        return {}
+    out = {}
+    for f, fp in plan.fingers.items():
+        value = getattr(fp, field)
+        if fp.touching and value is not None:
+            out[f] = np.round(value, digits).tolist()
+    return out
+
+
 def _centroids(contacts: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, np.ndarray]:
     out = {}
     for f, (pts, forces) in contacts.items():
@@ -883,13 +895,8 @@ def run_trial(
                 if plan is None
                 else [f for f, fp in plan.fingers.items() if fp.touching],
                 "failures": [p["code"] for p in rec.plans if not p["ok"]],
-                "contacts_hand": {}
-                if plan is None
-                else {
-                    f: np.round(fp.contact_hand, 6).tolist()
-                    for f, fp in plan.fingers.items()
-                    if fp.touching and fp.contact_hand is not None
-                },
+                "contacts_hand": _touching(plan, "contact_hand", 6),
+                "normals_hand": _touching(plan, "normal_hand", 4),
             },
             slip_mm=verdict.slip_mm,
             lift_shift_mm=None if rec.lift_shift_m is None else rec.lift_shift_m * 1e3,
