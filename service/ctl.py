@@ -247,7 +247,14 @@ def report_failure(verb: str, event: Mapping[str, Any], side: str) -> None:
     err(f"{verb} failed: {event.get('event')}" + (f" ({fields})" if fields else ""))
     guidance = move_guidance(event.get("offset_m"), side)
     if guidance:
-        err(guidance + f", then {verb} again")
+        first = "release the grip first (graspctl release), then " if _release_first(event) else ""
+        err(first + guidance + f", then {verb} again")
+
+
+def _release_first(event: Mapping[str, Any]) -> bool:
+    """The daemon's word that the fingers moved since the hand last opened (they may rest on
+    the object): only `release` opens the hand, and a hand moved closed drags the object."""
+    return event.get("release_first") is True
 
 
 def move_guidance(offset: Any, side: str) -> str | None:
@@ -316,6 +323,8 @@ def event_line(event: Mapping[str, Any], side: str, with_id: bool = False) -> st
     line = " ".join([f"{event.get('event')!s:<13}", f"mode={event.get('mode')}", *extra])
     if event.get("event") == "out_of_reach":
         guidance = move_guidance(event.get("offset_m"), side)
+        if guidance and _release_first(event):
+            guidance = "release first, then " + guidance
         line += f" -> {guidance}" if guidance else ""
     return line
 

@@ -123,6 +123,9 @@ class Supervisor:
     _fault_from: Mode = Mode.IDLE  # the mode a fault interrupted
     _waiting_since: int | None = None  # perceiving, or planning without a planner, since
     _release_ids: list[str] = field(default_factory=list)  # the releases the opening serves
+    # The fingers were sent away from open (an approach, a closing) since the hand last opened:
+    # they may rest on the object, and a hand moved like that drags it along.
+    _fingers_moved: bool = False
 
     # --- commands ----------------------------------------------------------------------------
 
@@ -249,13 +252,21 @@ class Supervisor:
             if not waypoints or not np.allclose(waypoints[-1], preshape):
                 waypoints.append(preshape)
             follow = {"waypoints": np.array(waypoints), "tag": self.command_id, "guard": True}
+            self._fingers_moved = True
             return [summary, Action("follow", follow)]
         if result.code == "out_of_reach":
             cid = self.command_id
             self._reset(Mode.IDLE)
             offset = [round(float(v), 4) for v in result.offset_m]
+            # Only `release` opens the hand; the person is told to send one before moving it.
             return [
-                self._event("out_of_reach", cid=cid, offset_m=offset, reason=result.reason),
+                self._event(
+                    "out_of_reach",
+                    cid=cid,
+                    offset_m=offset,
+                    reason=result.reason,
+                    release_first=self._fingers_moved,
+                ),
                 Action("seed", None),
             ]
         # Out of time or out of a planner, the scene itself was fine: plan it again at once.
@@ -273,6 +284,7 @@ class Supervisor:
             if self.mode == Mode.RELEASING:
                 ids, self._release_ids = self._release_ids or [self.command_id], []
                 self._reset(Mode.IDLE)
+                self._fingers_moved = False
                 return [self._event("released", cid=cid) for cid in ids]
             return []
         if event.kind == EventKind.STATE_BACK:
@@ -370,6 +382,7 @@ class Supervisor:
 
     def _close(self) -> list[Action]:
         self.mode = Mode.CLOSING
+        self._fingers_moved = True
         fingers = tuple(f for f, fp in self._plan.fingers.items() if fp.touching)
         limit = getattr(self._plan, "close_limit_rad", None)
         grip = (np.asarray(self._plan.q_grasp), fingers, self._request["force_n"], limit)

@@ -353,6 +353,28 @@ def test_grasp_wait_out_of_reach_exits_1_with_guidance(
     assert "out_of_reach" in out.stdout  # the event's own line
 
 
+def test_out_of_reach_after_the_fingers_moved_says_to_release_first(
+    graspctl_bin: Path, loopback_endpoint: str, daemon: StandIn
+) -> None:
+    daemon.script = lambda verb, body: [
+        event(
+            "out_of_reach",
+            body["id"],
+            mode="idle",
+            offset_m=[0.0, 0.0, -0.03],
+            reason="no grasp from here",
+            release_first=True,
+        ),
+    ]
+    out = graspctl(graspctl_bin, loopback_endpoint, "grasp", "--wait")
+    assert out.returncode == 1, out.stderr
+    assert (
+        "release the grip first (graspctl release), then move the hand 30 mm toward the wrist "
+        "(30 mm in all), then grasp again" in out.stderr
+    )
+    assert "-> release first, then move the hand 30 mm toward the wrist" in out.stdout
+
+
 def test_grasp_wait_times_out_with_exit_4(
     graspctl_bin: Path, loopback_endpoint: str, daemon: StandIn
 ) -> None:

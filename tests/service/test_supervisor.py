@@ -147,6 +147,35 @@ def test_out_of_reach_is_reported_with_the_offset_not_retried() -> None:
     assert e["event"] == "out_of_reach" and e["offset_m"] == [0.03, 0.0, 0.05]
 
 
+def test_out_of_reach_says_to_release_first_once_the_fingers_have_moved() -> None:
+    """Only `release` opens the hand. After an approach that halted on the object (its
+    fingers may rest on it), the advice to move the hand says to release first; after the
+    release, a new grasp's advice does not (the guided person of random_urdfs/394 dragged
+    the object 6 cm when it moved a hand still closed on it)."""
+    far = OutOfReach("move", offset_m=(0.03, 0.0, 0.05))
+
+    def out_of_reach(acts) -> dict:
+        (e,) = [a.data for a in acts if a.kind == "event" and a.data["event"] == "out_of_reach"]
+        return e
+
+    s = sup()
+    data = to_planning(s)
+    assert out_of_reach(s.on_plan(data["attempt"], far, 2 * MS))["release_first"] is False
+    data = to_planning(s, 3 * MS)
+    s.on_plan(data["attempt"], plan(), 5 * MS)  # the approach starts: the fingers move
+    s.on_control(event(EventKind.UNEXPECTED_CONTACT, "index"), 6 * MS)
+    (p,) = [a for a in s.on_scene(scene(), 7 * MS) if a.kind == "plan"]
+    assert out_of_reach(s.on_plan(p.data["attempt"], far, 8 * MS))["release_first"] is True
+    # Still closed: a new grasp that is out of reach at once says so again.
+    data = to_planning(s, 9 * MS)
+    assert out_of_reach(s.on_plan(data["attempt"], far, 11 * MS))["release_first"] is True
+    s.on_command(command("release"), 12 * MS)
+    s.on_control(event(EventKind.TARGET_REACHED), 13 * MS)
+    assert s.mode == Mode.IDLE
+    data = to_planning(s, 14 * MS)
+    assert out_of_reach(s.on_plan(data["attempt"], far, 16 * MS))["release_first"] is False
+
+
 def test_a_late_plan_is_replaced_and_its_answer_ignored() -> None:
     s = sup()
     data = to_planning(s)
