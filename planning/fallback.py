@@ -138,8 +138,8 @@ class FallbackGrasp:
     kind: str  # "fallback_power" | "fallback_precision"
     chosen: dict[str, Candidate | None]
     notes: tuple[str, ...]
-    thumbs: tuple[Candidate, ...] = ()
-    surface: GraspProblem | None = None
+    thumbs: tuple[Candidate, ...]
+    surface: GraspProblem
 
 
 def object_extent(primitive: Primitive) -> float:
@@ -166,8 +166,8 @@ def fallback_grasp(
 ) -> FallbackGrasp:
     """The shape-based grasp for `problem` (module docstring). base_job supplies q_start, the
     parameters and the budget; each finger runs the ordinary job against the primitive. A
-    power grasp's thumb must oppose the fingers' mean contact normal to `opposition_cos`
-    (-1: any touch will do)."""
+    power grasp's thumb must be opposed by some finger's contact normal to `opposition_cos`
+    (`most_opposed`; -1: any touch will do)."""
     # No primitive fits (a free-form mesh): the fingers close on the measured points and
     # their mirror image, which stands for the unseen back.
     if problem.primitive.kind == "none":

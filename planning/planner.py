@@ -577,8 +577,7 @@ class GraspPlanner:
                 left = self._deadline - self._clock()
                 if left <= 0.0:
                     continue
-                surface = fb.surface if fb.surface is not None else problem
-                job = dataclasses.replace(base_job, finger=THUMB, problem=surface)
+                job = dataclasses.replace(base_job, finger=THUMB, problem=fb.surface)
                 th = path_for(self._state, job, th, left, self._clock)
                 if th is None:
                     continue
