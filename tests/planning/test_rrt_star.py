@@ -82,7 +82,8 @@ def box_checks(boxes: list[Box]):
     def edges_valid(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         a = np.atleast_2d(a)[:, None, :]
         d = np.atleast_2d(b)[:, None, :] - a
-        with np.errstate(divide="ignore", invalid="ignore"):
+        # A tiny d overflows to +-inf: the slab is then as far as "never", which is right.
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             t1, t2 = (lo - a) / d, (hi - a) / d
         flat = d == 0.0  # parallel to a slab: inside it for all t or for none
         inside = (a >= lo) & (a <= hi)
