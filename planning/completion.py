@@ -65,9 +65,10 @@ def mirror_plane(
     alpha = min(0.5 * float(hi - lo), np.pi / 2 - 0.05)
     mid = 0.5 * float(hi + lo)
     d = np.cos(mid) * e1 + np.sin(mid) * e2
-    rho = float(np.percentile(h @ d, EDGE_PERCENTILES[0]))  # the nearest, but a stray point
+    depth = h @ d
+    rho = float(np.percentile(depth, EDGE_PERCENTILES[0]))  # the nearest, but a stray point
     centre_range = rho / (1.0 - np.sin(alpha))
-    floor = float(np.percentile(h @ d, DEPTH_PERCENTILE))
+    floor = float(np.percentile(depth, DEPTH_PERCENTILE))
     return camera + max(centre_range, floor) * d, d
 
 

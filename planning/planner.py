@@ -43,7 +43,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -511,34 +511,57 @@ class GraspPlanner:
                 np.asarray(problem.plane.normal, dtype=np.float64),
                 self.settings.params.grasp.hang_tolerance_m,
             )
+
+        def check(c: Mapping[str, Candidate | None]) -> tuple[str | None, _Choice | None]:
+            sources = {
+                f: ("fallback" if f in fallback_fingers else "sweep") if x else "open"
+                for f, x in c.items()
+            }
+            return self._check(c, sources, "planned", scene, q0, tol)
+
+        budget = self.settings.params.grasp.max_combinations
+        choice = self._first_consistent(
+            opposed, curl, check, tol.min_curl, budget, self._base_job, notes, "re-sampling"
+        )
+        if choice is None:
+            return None
+        dropped = [f for f in CURL_FINGERS if choice.chosen[f] is None and f in curl]
+        extra = (f"{', '.join(dropped)} left open (conflict)",) if dropped else ()
+        return _with_notes(choice, extra)
+
+    def _first_consistent(
+        self,
+        thumbs: Sequence[Candidate],
+        curl: Mapping[str, Candidate | None],
+        check: Callable[[Mapping[str, Candidate | None]], tuple[str | None, _Choice | None]],
+        min_curl: int,
+        per_set: int,
+        job: FingerJob,
+        notes: list[str],
+        what: str,
+    ) -> _Choice | None:
+        """The first thumb of `thumbs` (in their order) that makes a consistent set with the
+        curl fingers, conflicting ones dropped (`drop_conflicting`, at most `per_set` checks
+        per thumb), within `max_combinations` checks in all. A thumb ranked below the job's
+        planned paths gets its path here (in `job`'s problem) while the budget lasts."""
         budget = self.settings.params.grasp.max_combinations
         tried = 0
-        for th in opposed:
-            if th.path is None:  # ranked below the job's planned paths: plan it here
+        for th in thumbs:
+            if th.path is None:
                 left = self._deadline - self._clock()
                 if left <= 0.0:
                     continue  # out of budget: only candidates that have a path count
-                th = path_for(self._state, self._base_job, th, left, self._clock)
+                th = path_for(self._state, job, th, left, self._clock)
                 if th is None:
                     continue
             chosen: dict[str, Candidate | None] = {f: curl.get(f) for f in CURL_FINGERS}
             chosen[THUMB] = th
-
-            def check(c: Mapping[str, Candidate | None]) -> tuple[str | None, _Choice | None]:
-                sources = {
-                    f: ("fallback" if f in fallback_fingers else "sweep") if x else "open"
-                    for f, x in c.items()
-                }
-                return self._check(c, sources, "planned", scene, q0, tol)
-
-            choice, used = drop_conflicting(chosen, check, tol.min_curl, budget - tried)
+            choice, used = drop_conflicting(chosen, check, min_curl, min(per_set, budget - tried))
             tried += used
             if choice is not None:
-                dropped = [f for f in CURL_FINGERS if choice.chosen[f] is None and f in curl]
-                extra = (f"{', '.join(dropped)} left open (conflict)",) if dropped else ()
-                return _with_notes(choice, extra)
+                return choice
             if tried >= budget:
-                notes.append(f"re-sampling stopped after {budget} sets")
+                notes.append(f"{what} stopped after {budget} sets")
                 break
         return None
 
@@ -569,28 +592,12 @@ class GraspPlanner:
             return self._check(c, sources, fb.kind, scene, q0, tol, separation=False)
 
         # The thumb's touches in order of opposition, as the selection tries its candidates
-        # in score order; each set may drop conflicting curl fingers.
-        budget = s.params.grasp.max_combinations
-        tried = 0
-        for th in fb.thumbs:
-            if th.path is None:
-                left = self._deadline - self._clock()
-                if left <= 0.0:
-                    continue
-                job = dataclasses.replace(base_job, finger=THUMB, problem=fb.surface)
-                th = path_for(self._state, job, th, left, self._clock)
-                if th is None:
-                    continue
-            chosen = {f: fb.chosen.get(f) for f in CURL_FINGERS}
-            chosen[THUMB] = th
-            choice, used = drop_conflicting(chosen, check, 1, len(CURL_FINGERS) + 1)
-            tried += used
-            if choice is not None:
-                return choice
-            if tried >= budget:
-                notes.append(f"fallback: stopped after {budget} sets")
-                break
-        return None
+        # in score order; a thumb path still to plan is planned on the fallback's surface.
+        curl = {f: fb.chosen.get(f) for f in CURL_FINGERS}
+        job = dataclasses.replace(base_job, finger=THUMB, problem=fb.surface)
+        return self._first_consistent(
+            fb.thumbs, curl, check, 1, len(CURL_FINGERS) + 1, job, notes, "the fallback"
+        )
 
     # --- consistency -----------------------------------------------------------------------
 
