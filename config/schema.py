@@ -219,6 +219,8 @@ class GraspSelection:
     preshape_backoff_rad: float = field(metadata=bounds(ge=0.0, le=3.2))
     resting_tolerance_rad: float = field(metadata=bounds(ge=0.0, le=0.2))
     resting_overlap_m: float = field(metadata=bounds(ge=0.0, le=0.02))
+    rim_depth_m: float = field(metadata=bounds(ge=0.0, le=0.05))
+    rim_radius_m: float = field(metadata=bounds(ge=0.0, le=0.05))
     precision_max_extent_m: float = field(metadata=bounds(ge=0.0, le=0.3))
     relaxed_scale: float = field(metadata=bounds(ge=1.0, le=10.0))
     job_grace_ms: float = field(metadata=bounds(ge=0.0, le=10000.0))

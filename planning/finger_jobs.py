@@ -35,6 +35,7 @@ from planning.closing import ContactWorld, FingerProbes, Stop, finger_probes, pr
 from planning.grasp_problem import GraspProblem
 from planning.grasp_types import readonly
 from planning.hand_model import HandModel
+from planning.rim import below_rim
 from planning.rrt_star import RRTStarProblem, interpolating_edges_valid, plan
 from planning.scoring import score_candidates
 
@@ -68,6 +69,10 @@ class JobParams:
     # (`closing.sweep`); 0 with a planned wrist (the hand will be elsewhere).
     resting_overlap_m: float = 0.0
     resting_tolerance_rad: float = 0.0  # "where it is now": its closing joint this near open
+    # A touch less than rim_depth_m below the target's top within rim_radius_m of it is on
+    # the top edge, and is no candidate (`planning.rim`); 0: every touch is.
+    rim_depth_m: float = 0.0
+    rim_radius_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -225,6 +230,18 @@ def _score(job: FingerJob, stops: list[Stop], q_pre: list[np.ndarray]) -> list[C
     return out
 
 
+def _below_rim(job: FingerJob, stops: list[Stop]) -> np.ndarray:
+    """(len(stops),) bool: the stop's contact lies below the target's top edge."""
+    p, prm = job.problem, job.params
+    return below_rim(
+        p.points,
+        None if p.plane is None else p.plane.normal,
+        np.array([s.contact_hand for s in stops]),
+        prm.rim_depth_m,
+        prm.rim_radius_m,
+    )
+
+
 def _preshape(model: HandModel, q: np.ndarray, joint: int, backoff: float) -> np.ndarray:
     out = np.array(q, dtype=np.float64)
     out[joint] = max(float(model.lower_act[joint]), out[joint] - backoff)
@@ -253,6 +270,8 @@ def _curl(state: WorkerState, job: FingerJob, world: ContactWorld) -> tuple[list
         if stop.blocked_by == "environment":
             return [], "it meets an obstacle or the table before the object"
         return [], f"it closes fully without reaching the object ({stop.gap_m * 1e3:.0f} mm short)"
+    if not _below_rim(job, [stop])[0]:
+        return [], "it lands on the object's top edge"
     q_pre = _preshape(model, stop.q_act, j, job.params.preshape_backoff_rad)
     return _score(job, [stop], [q_pre]), ""
 
@@ -405,6 +424,10 @@ def _thumb(
             clock() > deadline,
             (f"no thumb posture lands on the object ({blocked} of {len(stops)} start in contact)"),
         )
+    keep = _below_rim(job, touching)
+    if not keep.any():
+        return [], clock() > deadline, "every thumb posture lands on the object's top edge"
+    touching = [s for s, k in zip(touching, keep, strict=True) if k]
     q_pre = [
         _preshape(model, s.q_act, THUMB_CLOSING_JOINT, prm.preshape_backoff_rad) for s in touching
     ]

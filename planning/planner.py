@@ -260,6 +260,11 @@ class GraspPlanner:
             max_candidates=s.params.candidates_per_finger,
             resting_overlap_m=0.0 if self._approach else s.params.grasp.resting_overlap_m,
             resting_tolerance_rad=s.params.grasp.resting_tolerance_rad,
+            # A box's or a cylinder's side runs flat up to a sharp top edge, where a side
+            # contact holds (wide_block's thumb 5 mm below it); a free-form or round top
+            # curves away from the finger over its last centimetre.
+            rim_depth_m=s.params.grasp.rim_depth_m if _rounded_top(problem) else 0.0,
+            rim_radius_m=s.params.grasp.rim_radius_m,
         )
         base_job = FingerJob(
             THUMB, problem, q0, params, s.budgets.finger_plan_ms * scale / 1e3, request.seed
@@ -877,6 +882,12 @@ def hanging_first(
         return float((mid - np.asarray(centre, dtype=np.float64)) @ up) < -tolerance_m
 
     return sorted(thumbs, key=tips)  # stable: False (hangs) first, eq. 17 order kept
+
+
+def _rounded_top(problem: GraspProblem) -> bool:
+    """Whether the target's top may curve away from a finger near it (`planning.rim`): a
+    free-form mesh (no primitive fits) or a sphere."""
+    return problem.primitive.kind in ("none", "sphere")
 
 
 def _centre_estimate(problem: GraspProblem) -> np.ndarray:
