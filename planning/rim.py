@@ -11,6 +11,7 @@ like a good one to the scoring.
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 
 def depth_below_top(
@@ -24,14 +25,19 @@ def depth_below_top(
     c = np.asarray(contacts, dtype=np.float64).reshape(-1, 3)
     u = np.asarray(up, dtype=np.float64)
     u = u / np.linalg.norm(u)
+    out = np.full(len(c), np.inf)
     if len(c) == 0 or len(pts) == 0:
-        return np.zeros(len(c))
-    d = pts[None, :, :] - c[:, None, :]
-    h = d @ u
-    lateral = np.linalg.norm(d - h[..., None] * u, axis=2)
-    near = lateral <= radius_m
-    top = np.where(near, h, -np.inf).max(axis=1)
-    return np.where(near.any(axis=1), np.maximum(top, 0.0), np.inf)
+        return out
+    # Heights along up, and positions in the plane across it: the line's neighbours are a
+    # disc query there (a k-d tree: the thumb's 72 touches against 3000 points cost 17 ms as
+    # one dense numpy batch).
+    across = np.linalg.svd(np.eye(3) - np.outer(u, u))[0][:, :2]
+    tree = cKDTree(pts @ across)
+    heights = pts @ u
+    for i, near in enumerate(tree.query_ball_point(c @ across, radius_m)):
+        if near:
+            out[i] = max(float(heights[near].max() - c[i] @ u), 0.0)
+    return out
 
 
 def below_rim(
