@@ -60,6 +60,9 @@ ADVANCE_STEPS = 8
 CLOSE_LIMIT_STEP_RAD = 0.02
 # Step of the distance field's gradient (the contact normal), metres.
 _GRADIENT_STEP_M = 1e-4
+# Target gaps up to this are exact (`ContactWorld.exact_target_gaps`): above every touch
+# tolerance (3 mm, twice that at relaxation 1), so a lower bound is never taken for a touch.
+EXACT_MARGIN_M = 0.01
 
 NormalLookup = Callable[[np.ndarray], np.ndarray]
 """Contact points (n, 3) -> the perceived surface normals there (n, 3)."""
@@ -125,18 +128,22 @@ class ContactWorld:
     ) -> tuple[np.ndarray, np.ndarray]:
         """(n,) each configuration's smallest probe gap to the measured surface (the
         perceived points as balls of `point_radius_m`) or the primitive, whichever is nearer,
-        and (n, m) every probe's gap. Far probes (outside the target's box grown by their
-        radius and the point radius) get that box's distance, a lower bound > 0."""
+        and (n, m) every probe's gap, exact up to `EXACT_MARGIN_M`. Far probes (outside the
+        target's box grown by their radius, the point radius and that margin) get that box's
+        distance, a lower bound above the margin, so never a touch. (Before, the margin was
+        0: a probe 2 mm outside the box, beside a round or an irregular object's empty box
+        corner, counted as touching it.)"""
         n, m, _ = points.shape
         flat = points.reshape(-1, 3)
         r = np.broadcast_to(radius, (n, m)).reshape(-1)
         outside = np.maximum(np.maximum(self.target_lo - flat, flat - self.target_hi), 0.0)
         gap = np.sqrt((outside * outside).sum(axis=1)) - r - self.point_radius_m
-        near = np.flatnonzero(gap <= 0.0)
+        near = np.flatnonzero(gap <= EXACT_MARGIN_M)
         if len(near):
             d = np.full(len(near), np.inf)
             if self.points is not None:
-                d = _nearest_distance(self.points, flat[near], r.max() + self.point_radius_m)
+                reach = r.max() + self.point_radius_m + EXACT_MARGIN_M
+                d = _nearest_distance(self.points, flat[near], reach)
                 d = d - self.point_radius_m
             if self.primitive is not None:
                 d = np.minimum(d, self.primitive.point_clearance(flat[near]))

@@ -41,6 +41,8 @@ from planning.scoring import score_candidates
 
 THUMB = "thumb"
 CURL_FINGERS = ("index", "middle", "ring", "pinky")
+# A curl finger's note when its links meet the target or the environment at its open pose.
+OPEN_BLOCKED = "its links touch something even fully open"
 # The thumb closes along its CMC yaw; roll and pitch set the posture it closes in.
 THUMB_CLOSING_JOINT = 1
 # Edge checks of the thumb's path every this many radians (about 1.5 mm at the tip).
@@ -254,18 +256,32 @@ def _curl(state: WorkerState, job: FingerJob, world: ContactWorld) -> tuple[list
     posture = np.array(job.q_start, dtype=np.float64)
     open_now = abs(posture[j] - model.lower_act[j]) <= job.params.resting_tolerance_rad
     posture[j] = model.lower_act[j]
-    (stop,) = sweep(
-        model,
-        state.probes[job.finger],
-        posture[None],
-        j,
-        world,
-        job.problem.normal_at,
-        job.params.touch_tolerance_m,
-        resting_overlap_m=job.params.resting_overlap_m if open_now else 0.0,
-    )
+
+    def close_from(start: np.ndarray, resting: bool) -> Stop | None:
+        (stop,) = sweep(
+            model,
+            state.probes[job.finger],
+            start[None],
+            j,
+            world,
+            job.problem.normal_at,
+            job.params.touch_tolerance_m,
+            resting_overlap_m=job.params.resting_overlap_m if resting else 0.0,
+        )
+        return stop
+
+    stop = close_from(posture, open_now)
+    floor = float(model.lower_act[j])
+    if stop is None and job.params.resting_overlap_m > 0.0 and not open_now:
+        # The wrist fixed and the finger part-closed (a replan after an approach was cut
+        # short, random_urdfs/641): the target model's unseen side may reach where the open
+        # finger would be, but the object cannot be where the finger is, so it closes from
+        # there, and its pre-shape does not open it past there.
+        floor = float(job.q_start[j])
+        posture[j] = floor
+        stop = close_from(posture, True)
     if stop is None:
-        return [], "its links touch something even fully open"
+        return [], OPEN_BLOCKED
     if not stop.touched:
         if stop.blocked_by == "environment":
             return [], "it meets an obstacle or the table before the object"
@@ -273,6 +289,7 @@ def _curl(state: WorkerState, job: FingerJob, world: ContactWorld) -> tuple[list
     if not _below_rim(job, [stop])[0]:
         return [], "it lands on the object's top edge"
     q_pre = _preshape(model, stop.q_act, j, job.params.preshape_backoff_rad)
+    q_pre[j] = max(q_pre[j], floor)
     return _score(job, [stop], [q_pre]), ""
 
 

@@ -43,7 +43,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,6 +55,7 @@ from planning.collision import PALM, TARGET, TARGET_PRIMITIVE, CollisionScene, p
 from planning.fallback import FallbackGrasp, fallback_grasp, primitive_problem
 from planning.finger_jobs import (
     CURL_FINGERS,
+    OPEN_BLOCKED,
     THUMB,
     THUMB_CLOSING_JOINT,
     Candidate,
@@ -166,6 +167,7 @@ class GraspPlanner:
         self._palm_front_x = palm_front_x(self.model)
         self._point_radius_m = float(point_radius_m)
         self._approach = False  # the request's wrist moves (set per plan)
+        self._stay: set[str] = set()  # curl fingers that stay where they are unused (per plan)
 
     # --- the whole plan --------------------------------------------------------------------
 
@@ -192,6 +194,7 @@ class GraspPlanner:
         s = self.settings
         tol = tolerances(s, request.relaxation)
         self._approach = request.wrist == "planned"
+        self._stay = set()
         # A replan searches a larger thumb grid (`tolerances`), and has the time for it.
         scale = s.budgets.relaxed_plan_scale if request.relaxation >= 1 else 1.0
         budget_s = (
@@ -297,6 +300,7 @@ class GraspPlanner:
                 elif o.late:
                     notes.append(f"{f}: out of time, best so far used")
             t = mark("fingers", t)
+            self._stay_blocked(f for f, o in outcomes.items() if o.note == OPEN_BLOCKED)
             for f, why in failed.items():
                 reasons[f] = why
                 notes.append(f"{f}: {why}; planned against the fitted primitive instead")
@@ -591,6 +595,7 @@ class GraspPlanner:
             tol.opposition_cos,
         )
         notes.extend(fb.notes)
+        self._stay_blocked(f for f in CURL_FINGERS if f"{f}: {OPEN_BLOCKED}" in fb.notes)
 
         def check(c: Mapping[str, Candidate | None]) -> tuple[str | None, _Choice | None]:
             sources = {f: "fallback" if x else "open" for f, x in c.items()}
@@ -720,22 +725,33 @@ class GraspPlanner:
                 return (culprit,)
         return ()
 
+    def _stay_blocked(self, fingers: Iterable[str]) -> None:
+        """With the wrist fixed, these curl fingers' links meet something at their open
+        pose: unused, they stay where they are instead of opening (`_compose`)."""
+        if not self._approach:
+            self._stay.update(fingers)
+
     def _compose(
         self, chosen: Mapping[str, Candidate | None], q0: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """q_grasp and q_preshape: each finger's own joints from its candidate; an unused
-        finger open (its lower limits) in both. When the wrist moves, the pre-shape is the
-        approach shape instead: every closing joint open (the thumb in its posture), since a
-        thumb already curled round the object's far side would sweep through it as the hand
-        comes in; the closing sweeps start open, so closing from there is free."""
+        finger open (its lower limits) in both, or, with the wrist fixed and its open pose in
+        something (`OPEN_BLOCKED`), where it is. (A replan after an approach was cut short
+        found random_urdfs/641's part-closed pinky in the target model once opened, where the
+        model's unseen side reaches, and every set failed on it.) When the wrist moves, the
+        pre-shape is the approach shape instead: every closing joint open (the thumb in its
+        posture), since a thumb already curled round the object's far side would sweep
+        through it as the hand comes in; the closing sweeps start open, so closing from there
+        is free."""
         q_grasp = np.array(q0, dtype=np.float64)
         q_pre = np.array(q0, dtype=np.float64)
         for f in FINGER_ORDER:
             idx = list(self.model.fingers[f].actuated_index)
             c = chosen.get(f)
             if c is None:
-                q_grasp[idx] = self.model.lower_act[idx]
-                q_pre[idx] = self.model.lower_act[idx]
+                rest = q0[idx] if f in self._stay else self.model.lower_act[idx]
+                q_grasp[idx] = rest
+                q_pre[idx] = rest
             else:
                 q_grasp[idx] = c.q_grasp[idx]
                 q_pre[idx] = c.q_preshape[idx]

@@ -7,6 +7,7 @@ capsules, independently of the sweep's probe points and batches."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import numpy as np
@@ -17,9 +18,16 @@ from hypothesis import strategies as st
 from config import load_settings, urdf_path
 from perception.bvh import BVH
 from perception.types import Plane, Primitive
-from planning.closing import CLOSE_LIMIT_STEP_RAD, close_limits, finger_probes, sweep
+from planning.closing import (
+    CLOSE_LIMIT_STEP_RAD,
+    EXACT_MARGIN_M,
+    close_limits,
+    finger_probes,
+    sweep,
+)
 from planning.fallback import primitive_surface
 from planning.finger_jobs import (
+    OPEN_BLOCKED,
     THUMB,
     THUMB_CLOSING_JOINT,
     FingerJob,
@@ -358,3 +366,83 @@ def test_a_finger_deeper_in_the_model_or_in_the_table_is_not_resting() -> None:
     shallow = problem(box_overlapping_open_index(0.002), wall)
     args = (MODEL, probes, q, INDEX_JOINT, STATE.world_for(shallow), shallow.normal_at, TOL)
     assert sweep(*args, resting_overlap_m=0.005) == [None]
+
+
+def model_behind_and_before_the_index(part_closed: float):
+    """A target model over both sides of the index: a box behind its open pose (its dorsal
+    side, -x; the open finger 7 mm deep in it by its capsules, past any resting overlap,
+    the finger at `part_closed` clear of it) and the box before it (+x): the problem's
+    points are the one behind, its primitive the one before."""
+    links = MODEL.fingers["index"].links
+    front, front_truth = box((0.08, -0.027, 0.175), (0.04, 0.04, 0.05))
+    x = -0.05
+    for _ in range(3):  # the gap is linear in x for a face-on box
+        _, truth = box((x, -0.027, 0.2), (0.05, 0.04, 0.05))
+        x += capsule_gap(MODEL.neutral(), truth, links) + 0.007
+    back, back_truth = box((x, -0.027, 0.2), (0.05, 0.04, 0.05))
+    assert capsule_gap(MODEL.neutral(), back_truth, links) == pytest.approx(-0.007, abs=2e-4)
+    q = MODEL.neutral()
+    q[INDEX_JOINT] = part_closed
+    assert capsule_gap(q, back_truth, links) > 0.005
+    behind = problem(back)
+    both = dataclasses.replace(behind, key=f"test-{next(KEYS)}", primitive=front)
+    return both, front_truth
+
+
+def test_a_part_closed_finger_closes_from_where_it_is_when_open_is_in_the_model() -> None:
+    """A replan after an approach was cut short (random_urdfs/641): the fingers stand at
+    their pre-shape, and the model's unseen side reaches where they would be open. The
+    object cannot be where the finger is, so, the wrist fixed, it closes from there: its
+    stop is the first touch of the box before it from that angle (brute force on the
+    capsules), and its pre-shape does not open it past where it is."""
+    a = 0.15
+    p, front_truth = model_behind_and_before_the_index(a)
+    q0 = MODEL.neutral()
+    q0[INDEX_JOINT] = a
+    fixed = dataclasses.replace(PARAMS, resting_overlap_m=0.005, resting_tolerance_rad=0.01)
+    out = run_finger_job(STATE, FingerJob("index", p, q0, fixed, budget_s=1.0))
+    assert out.candidates, out.note
+    c = out.candidates[0]
+    links = MODEL.fingers["index"].links
+    theta = a
+    while theta < MODEL.upper_act[INDEX_JOINT]:
+        q = MODEL.neutral()
+        q[INDEX_JOINT] = theta
+        if capsule_gap(q, front_truth, links) <= 0.0:
+            break
+        theta += 5e-4
+    assert c.stop.touched
+    assert c.q_grasp[INDEX_JOINT] == pytest.approx(theta, abs=0.01)
+    assert c.q_preshape[INDEX_JOINT] >= a - 1e-12
+    # From open (the finger open now), or with the wrist to move (the hand will be
+    # elsewhere), the open pose in the model is where it ends.
+    opened = run_finger_job(STATE, FingerJob("index", p, MODEL.neutral(), fixed, budget_s=1.0))
+    assert not opened.candidates and opened.note == OPEN_BLOCKED
+    moving = run_finger_job(STATE, FingerJob("index", p, q0, PARAMS, budget_s=1.0))
+    assert not moving.candidates and moving.note == OPEN_BLOCKED
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.floats(0.0005, 0.009), st.floats(0.02, 0.05))
+def test_a_probe_near_an_empty_box_corner_gets_its_true_gap(outside_m: float, radius: float):
+    """A sphere's points leave their box's corners empty: a probe just outside the box at a
+    corner is far from the surface, and its gap must say so (above `EXACT_MARGIN_M`, more
+    than any touch tolerance), not the box's lower bound (0.5-9 mm here), which took it for a
+    touch. Moved in along the diagonal to within a few mm of the sphere, its gap is the true
+    one (the sphere's distance, to the points' spacing)."""
+    centre = np.array([0.05, 0.0, 0.15])
+    prim = Primitive("sphere", centre, np.eye(3), {"radius_m": radius}, 0.0)
+    p = dataclasses.replace(problem(prim), primitive=Primitive("none", centre, np.eye(3), {}, 0.0))
+    world = p.contact_world(MODEL)
+    r = 0.008
+    diag = np.ones(3) / np.sqrt(3.0)
+    # The probe's distance to the box corner, less its radius and the point radius: outside_m.
+    corner = centre + radius
+    probe = corner + diag * (outside_m + r + p.point_radius_m)
+    gap, _ = world.exact_target_gaps(probe[None, None, :], np.array([r]))
+    true = float(np.linalg.norm(probe - centre)) - radius - r - p.point_radius_m
+    assert true > EXACT_MARGIN_M
+    assert gap[0] > EXACT_MARGIN_M
+    near = centre + diag * (radius + r + p.point_radius_m + outside_m)
+    gap, _ = world.exact_target_gaps(near[None, None, :], np.array([r]))
+    assert gap[0] == pytest.approx(outside_m, abs=1e-3)

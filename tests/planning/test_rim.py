@@ -140,7 +140,7 @@ def middle_on_sphere(lower_m: float) -> tuple[float | None, bool, str]:
 
 
 @settings(max_examples=10, deadline=None)
-@given(st.floats(0.0, 0.02))
+@given(st.floats(-0.01, 0.02))
 def test_a_curl_finger_on_a_sphere_top_is_no_candidate(lower_m: float) -> None:
     """The touch is a candidate exactly when it lies rim_depth below the sphere's local top
     (closed form), up to the surface samples' spacing either side of the threshold."""
@@ -155,7 +155,7 @@ def test_a_curl_finger_on_a_sphere_top_is_no_candidate(lower_m: float) -> None:
 
 
 def test_the_rule_keeps_a_side_touch_and_drops_a_top_one() -> None:
-    side, kept_side, _ = middle_on_sphere(0.0)
-    top, kept_top, _ = middle_on_sphere(0.016)
+    side, kept_side, _ = middle_on_sphere(-0.01)
+    top, kept_top, _ = middle_on_sphere(0.008)
     assert side is not None and side >= DEPTH + 0.001 and kept_side
     assert top is not None and top <= DEPTH - 0.002 and not kept_top
