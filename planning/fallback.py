@@ -31,6 +31,7 @@ from planning import ik
 from planning.closing import Stop
 from planning.completion import mirrored_completion
 from planning.finger_jobs import (
+    OPEN_BLOCKED,
     THUMB,
     THUMB_CLOSING_JOINT,
     Candidate,
@@ -133,13 +134,15 @@ class FallbackGrasp:
     `thumbs`: the thumb's alternatives, most opposed first, `chosen`'s thumb among them
     (a power grasp has every opposed touch; the precision grasp its one IK solution).
     `surface`: the problem the fingers were planned against (the primitive's sampled surface,
-    or a mesh's completed points), in which a thumb path still to plan must be planned."""
+    or a mesh's completed points), in which a thumb path still to plan must be planned.
+    `open_blocked`: the curl fingers whose links meet something at their open pose."""
 
     kind: str  # "fallback_power" | "fallback_precision"
     chosen: dict[str, Candidate | None]
     notes: tuple[str, ...]
     thumbs: tuple[Candidate, ...]
     surface: GraspProblem
+    open_blocked: frozenset[str] = frozenset()
 
 
 def object_extent(primitive: Primitive) -> float:
@@ -178,11 +181,14 @@ def fallback_grasp(
     curl = ("index", "middle") if precision else ("index", "middle", "ring", "pinky")
     chosen: dict[str, Candidate | None] = {f: None for f in ("ring", "pinky")}
     notes: list[str] = []
+    blocked: set[str] = set()
     for f in curl:
         out = run_finger_job(state, dataclasses.replace(base_job, finger=f, problem=prim))
         chosen[f] = out.candidates[0] if out.candidates else None
         if not out.candidates:
             notes.append(f"{f}: {out.note}")
+            if out.note == OPEN_BLOCKED:
+                blocked.add(f)
     contacts = [c.stop for c in chosen.values() if c is not None]
     if precision:
         chosen[THUMB] = _precision_thumb(
@@ -198,7 +204,7 @@ def fallback_grasp(
         elif not thumbs:
             notes.append("thumb: no touch opposes the fingers' contacts")
     kind = "fallback_precision" if precision else "fallback_power"
-    return FallbackGrasp(kind, chosen, tuple(notes), thumbs, prim)
+    return FallbackGrasp(kind, chosen, tuple(notes), thumbs, prim, frozenset(blocked))
 
 
 def most_opposed(cands: list[Candidate], finger_stops, opposition_cos: float) -> list[Candidate]:

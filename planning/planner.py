@@ -595,7 +595,7 @@ class GraspPlanner:
             tol.opposition_cos,
         )
         notes.extend(fb.notes)
-        self._stay_blocked(f for f in CURL_FINGERS if f"{f}: {OPEN_BLOCKED}" in fb.notes)
+        self._stay_blocked(fb.open_blocked)
 
         def check(c: Mapping[str, Candidate | None]) -> tuple[str | None, _Choice | None]:
             sources = {f: "fallback" if x else "open" for f, x in c.items()}
