@@ -588,7 +588,8 @@ class _Trial:
         if length > e.guided_max_move_m:
             move *= e.guided_max_move_m / length
         # A person sees the table and does not drive the hand into it, whatever the advice.
-        move[2] = max(move[2], min(0.0, e.guided_table_clearance_m - self.world.hand_height_m()))
+        # The hand moves without turning, so a move down shrinks its gap by as much.
+        move[2] = max(move[2], min(0.0, e.guided_table_clearance_m - self.world.hand_table_gap_m()))
         self.rec.guided_moves.append([round(float(v) * 1e3, 1) for v in move])
 
         def moved(t: float) -> np.ndarray:

@@ -228,7 +228,11 @@ def test_the_guided_person_opens_the_hand_before_moving_it() -> None:
 def test_the_guided_person_moves_as_told_but_never_into_the_table() -> None:
     """The person's move, staged without a planner: told to go 3 cm along the palm's normal,
     the hand goes there (the simulator's own wrist pose is the truth); told to go 20 cm down,
-    it stops `guided_table_clearance_m` above the table, by the hand's own bounding boxes."""
+    it stops `guided_table_clearance_m` above the table (pybullet's closest points of the
+    hand's and the table's shapes are the truth), neither nearer nor, going by the links'
+    loose bounding boxes, 3 mm higher."""
+    import pybullet as pb
+
     from service.eval.trial import _Trial, build_trial_world
 
     e = SETTINGS.eval
@@ -244,6 +248,13 @@ def test_the_guided_person_moves_as_told_but_never_into_the_table() -> None:
         assert before[:3, :3][2, 1] == pytest.approx(-1.0)
         trial._move_as_told({"offset_m": (0.0, 0.2, 0.0)})
         assert not world.hand_touches_table()
-        assert world.hand_height_m() >= e.guided_table_clearance_m - 2e-3
+
+        def near(distance: float) -> bool:
+            return bool(
+                pb.getClosestPoints(world.hand, world.table, distance, physicsClientId=world.client)
+            )
+
+        assert not near(e.guided_table_clearance_m - 1e-3)
+        assert near(e.guided_table_clearance_m + 1e-3)
         assert trial.rec.table_contact_s is None
         assert len(trial.rec.guided_moves) == 2
