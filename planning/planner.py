@@ -49,9 +49,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from config.schema import PlanningSettings
-from perception.types import Primitive, SceneModel
+from perception.types import ObjectModel, Plane, Primitive, SceneModel
 from planning.closing import close_limits
 from planning.collision import PALM, TARGET, TARGET_PRIMITIVE, CollisionScene, plane_to_hand
+from planning.completion import completed_extent
 from planning.fallback import FallbackGrasp, fallback_grasp, primitive_problem
 from planning.finger_jobs import (
     CURL_FINGERS,
@@ -223,11 +224,14 @@ class GraspPlanner:
             s.params.grasp.unseen_depth_m,
             self._palm_front_x if request.wrist == "fixed" else None,
         )
-        target = dataclasses.replace(
-            scene.target,
-            primitive_hand=envelope,
-            centre_hand=envelope.centre if envelope.kind != "none" else scene.target.centre_hand,
-        )
+        if envelope.kind != "none":
+            target = dataclasses.replace(
+                scene.target, primitive_hand=envelope, centre_hand=envelope.centre
+            )
+        else:
+            target = dataclasses.replace(
+                self._completed_target(scene, plane_hand, request.wrist), primitive_hand=envelope
+            )
         goal = grasp_pose(target, plane_hand, self.model, s.workspace, s.params.wrist)
         t = mark("grasp_pose", t0)
         if request.wrist == "fixed":
@@ -409,6 +413,28 @@ class GraspPlanner:
             offset_m=(float(offset[0]), float(offset[1]), float(offset[2])),
             distance_m=distance,
         )
+
+    def _completed_target(
+        self, scene: SceneModel, plane_hand: Plane | None, wrist: str
+    ) -> ObjectModel:
+        """A free-form target (no primitive) with the centre and box of its mirror-completed
+        cloud (`planning.completion`), for the grasp pose and the fixed wrist's advice; the
+        target as perceived when no mirror plane can be placed. The box of the seen points
+        alone is the object's near half: an out_of_reach move told from it stopped the hand
+        9-15 mm short of the object's middle."""
+        target = scene.target
+        assert target is not None
+        box = completed_extent(
+            target.points_hand,
+            target.normals_hand,
+            scene.hand_T_cam[:3, 3],
+            plane_hand,
+            self._palm_front_x if wrist == "fixed" else None,
+        )
+        if box is None:
+            return target
+        cluster = dataclasses.replace(target.cluster, aabb_hand=box)
+        return dataclasses.replace(target, cluster=cluster, centre_hand=box.centre)
 
     def _grow_m(self, primitive: Primitive) -> float:
         """How much the primitive's surfaces grow for the fingers. Its points are voxel

@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from perception.types import Plane
-from planning.completion import MIN_POINTS, mirror_plane, mirrored_completion
+from planning.completion import MIN_POINTS, completed_extent, mirror_plane, mirrored_completion
 
 UP = np.array([0.0, 0.0, 1.0])
 TABLE = Plane(UP.copy(), 0.0, 1000)  # z = 0, the free side up
@@ -41,6 +41,24 @@ def visible_cylinder(radius: float, height: float, camera: np.ndarray, centre_xy
     return pts[facing], nrm[facing]
 
 
+CYLINDER_XY = np.array([0.3, -0.1])
+# Standing cylinders and the cameras that see them.
+CYLINDER_VIEWS = {
+    "radius": st.floats(0.015, 0.04),
+    "height": st.floats(0.05, 0.14),
+    "azimuth": st.floats(-np.pi, np.pi),
+    "distance": st.floats(0.15, 0.4),
+    "elevation": st.floats(-0.05, 0.15),
+}
+
+
+def camera_around(centre_xy: np.ndarray, distance: float, azimuth: float, z: float):
+    """A camera `distance` from centre_xy across the table, at `azimuth`, `z` up."""
+    return np.array(
+        [centre_xy[0] + distance * np.cos(azimuth), centre_xy[1] + distance * np.sin(azimuth), z]
+    )
+
+
 def cylinder_distance(p: np.ndarray, radius: float, height: float, centre_xy: np.ndarray):
     """Unsigned distance of points to the cylinder's surface (side, top, base)."""
     r = np.linalg.norm(p[:, :2] - centre_xy, axis=1)
@@ -51,24 +69,12 @@ def cylinder_distance(p: np.ndarray, radius: float, height: float, centre_xy: np
 
 
 @settings(max_examples=40, deadline=None)
-@given(
-    radius=st.floats(0.015, 0.04),
-    height=st.floats(0.05, 0.14),
-    azimuth=st.floats(-np.pi, np.pi),
-    distance=st.floats(0.15, 0.4),
-    elevation=st.floats(-0.05, 0.15),
-)
+@given(**CYLINDER_VIEWS)
 def test_a_standing_cylinders_mirrored_back_lies_on_the_cylinder(
     radius: float, height: float, azimuth: float, distance: float, elevation: float
 ) -> None:
-    centre_xy = np.array([0.3, -0.1])
-    camera = np.array(
-        [
-            centre_xy[0] + distance * np.cos(azimuth),
-            centre_xy[1] + distance * np.sin(azimuth),
-            height / 2 + elevation,
-        ]
-    )
+    centre_xy = CYLINDER_XY
+    camera = camera_around(CYLINDER_XY, distance, azimuth, height / 2 + elevation)
     pts, nrm = visible_cylinder(radius, height, camera, centre_xy)
     done = mirrored_completion(pts, nrm, camera, TABLE)
     assert done is not None
@@ -110,6 +116,35 @@ def test_a_spheres_mirrored_back_lies_on_the_sphere(
     # Seen from above, the sphere's points span a horizontal angle from its equator and its
     # cap alike, and the plane lands within ~10 % of r of the centre (measured: median 4 %).
     assert np.abs(np.linalg.norm(back - centre, axis=1) - radius).max() <= 0.12 * radius
+
+
+@settings(max_examples=40, deadline=None)
+@given(**CYLINDER_VIEWS, hidden=st.floats(0.0, 0.7))
+def test_the_completed_box_of_a_standing_cylinder_is_its_box(
+    radius: float, height: float, azimuth: float, distance: float, elevation: float, hidden: float
+) -> None:
+    """The box of the completed cloud is the cylinder's own box, [c - r, c + r] across and
+    [0, h] up, within the mirror's few per cent of r (measured: 2.2 % at most). With the lower
+    `hidden` part of the cylinder out of view (fingers closed in front of it), the box still
+    reaches down to the table. Seen from above, the top's far half does not push the mirror
+    back: counted as side, it put the box's far face up to 0.44 r behind the cylinder's."""
+    centre_xy = CYLINDER_XY
+    camera = camera_around(CYLINDER_XY, distance, azimuth, height / 2 + elevation)
+    pts, nrm = visible_cylinder(radius, height, camera, centre_xy)
+    keep = pts[:, 2] >= hidden * height
+    box = completed_extent(pts[keep], nrm[keep], camera, TABLE)
+    assert box is not None
+    truth_min = np.array([*(centre_xy - radius), 0.0])
+    truth_max = np.array([*(centre_xy + radius), height])
+    np.testing.assert_allclose(box.min, truth_min, atol=0.06 * radius)
+    np.testing.assert_allclose(box.max, truth_max, atol=0.06 * radius)
+
+
+def test_no_completed_box_without_a_support_plane_or_points() -> None:
+    camera = np.array([0.0, 0.0, 0.1])
+    pts, nrm = visible_cylinder(0.03, 0.1, camera, np.array([0.3, 0.0]))
+    assert completed_extent(pts, nrm, camera, None) is None
+    assert completed_extent(pts[: MIN_POINTS - 1], nrm[: MIN_POINTS - 1], camera, TABLE) is None
 
 
 cloud = st.integers(0, 2**32 - 1).map(

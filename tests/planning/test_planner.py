@@ -98,6 +98,29 @@ def test_paper_objects_from_each_camera_against_truth(
     assert np.allclose(plan.hand_T_grasp, np.eye(4))  # the wrist is fixed
 
 
+@pytest.mark.parametrize("yaw", [2.4, -1.8])
+def test_the_advice_for_a_free_form_object_is_told_from_its_completed_middle(
+    settings: GraspdSettings, planner: GraspPlanner, yaw: float
+) -> None:
+    """The duck (no primitive fits it) 8 cm from the palm: the out_of_reach offset's depth
+    and run along the fingers are the simulator's within 4 mm, from the middle of its
+    mirror-completed cloud (`planning.completion.completed_extent`). The box of the seen
+    points alone is the duck's near half, 8-9 mm toward the camera, and told the person
+    that much too little. (Its height is the table's business: the hand can go down 1 cm.)"""
+    scene, truth = perceive_shot(
+        settings, ("duck.obj@0.0337",), offset_m=(0.0, -0.08, 0.0), yaw_rad=yaw
+    )
+    assert scene.target is not None and scene.target.primitive_hand.kind == "none"
+    result = planner.plan(scene, planner.model.neutral(), PlanRequest(wrist="fixed"))
+    assert isinstance(result, OutOfReach), result
+    nominal = np.asarray(settings.workspace.nominal_grasp_centre_m)
+    true_offset = np.asarray(truth["objects"][0]["centre_hand"]) - nominal
+    told = np.asarray(result.offset_m)
+    assert np.allclose(told[[0, 2]], true_offset[[0, 2]], atol=0.004), (told, true_offset)
+    seen_offset = np.asarray(scene.target.centre_hand) - nominal
+    assert seen_offset[0] - true_offset[0] > 0.006
+
+
 def test_trajectories_stay_in_limits_and_end_on_the_targets(
     settings: GraspdSettings, planner: GraspPlanner
 ) -> None:
