@@ -136,6 +136,7 @@ class PerceptionParams:
     region_radius_m: float = field(metadata=bounds(gt=0.0, le=0.1))
     region_colour_threshold: float = field(metadata=bounds(gt=0.0, le=2.0))
     split_gap_m: float = field(metadata=bounds(ge=0.0, le=0.05))
+    occluded_gap_m: float = field(metadata=bounds(ge=0.0, le=0.1))
     hand_mask_margin_m: float = field(metadata=bounds(ge=0.0, le=0.05))
     mask_grow_px: int = field(metadata=bounds(ge=0, le=50))
     plane_min_extent_m: float = field(metadata=bounds(gt=0.0, le=5.0))

@@ -286,6 +286,8 @@ def perceive(
     members = _absorb_fragments(members, cluster, vox.keys, radius_cells, p.min_object_points)
     members = _merge_smooth_pieces(members, cluster, vox, radius_cells, p)
     members = _join_split_pieces(members, geo, vox, radius_cells, p)
+    seen_through = _SeenThrough(depth, roi, k, hand_T_cam, p.seen_through_tolerance_m)
+    members = _join_occluded_pieces(members, geo, vox, seen_through, p)
     rest = segment.components(vox.keys, radius_cells, allowed=~members)
     rest_sizes = np.bincount(rest[rest >= 0]) if np.any(rest >= 0) else np.zeros(0, int)
     obstacle_labels = [r for r in np.argsort(-rest_sizes) if rest_sizes[r] >= p.min_object_points]
@@ -327,7 +329,6 @@ def perceive(
         )
     obstacles = tuple(_cluster(vox.subset(rest == r), p.bvh_leaf_size) for r in obstacle_labels)
     clock.lap("clusters")
-    seen_through = _SeenThrough(depth, roi, k, hand_T_cam, p.seen_through_tolerance_m)
     model = _object_model(tvox, hand_T_cam, plane, p, clock.lap, seen_through)
     scene = SceneModel(
         model, plane, obstacles, hand_T_cam, frame.stamp_ns, None, "", clock.total(), k
@@ -495,6 +496,23 @@ class _SeenThrough:
 
     def __call__(self, points_hand: np.ndarray) -> tuple[int, int]:
         """(points that land in the image crop in front of the camera, of them seen through)."""
+        d, z = self._readings(points_hand)
+        return len(z), int(((d > 0) & (d > z + self._tol)).sum())
+
+    def hidden(self, points_hand: np.ndarray) -> tuple[int, int, int]:
+        """(points in the crop, of them seen through, of them behind a reading nearer by more
+        than the tolerance: something in front hid them)."""
+        d, z = self._readings(points_hand)
+        valid = d > 0
+        return (
+            len(z),
+            int((valid & (d > z + self._tol)).sum()),
+            int((valid & (d < z - self._tol)).sum()),
+        )
+
+    def _readings(self, points_hand: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The depth readings at the points' pixels and the points' own depths, for the points
+        in front of the camera that land in the image crop."""
         pc = (np.asarray(points_hand, dtype=float) - self._t) @ self._R
         z = pc[:, 2]
         front = z > 1e-3
@@ -503,9 +521,7 @@ class _SeenThrough:
         u = np.round(k.fx * pc[:, 0] / z + k.cx).astype(np.int64)
         v = np.round(k.fy * pc[:, 1] / z + k.cy).astype(np.int64)
         inside = (u >= u0) & (u < u1) & (v >= v0) & (v < v1)
-        d = self._depth[v[inside] - v0, u[inside] - u0]
-        through = (d > 0) & (d > z[inside] + self._tol)
-        return int(inside.sum()), int(through.sum())
+        return self._depth[v[inside] - v0, u[inside] - u0], z[inside]
 
 
 # The extension is tested on a core of the primitive's cross-section: a fit to little more than
@@ -869,4 +885,52 @@ def _join_split_pieces(
             out, changed = grown, True
         if not changed:
             break
+    return out
+
+
+def _join_occluded_pieces(
+    members: np.ndarray,
+    geo: np.ndarray,
+    vox: pre.VoxelCloud,
+    seen_through: _SeenThrough,
+    p,
+) -> np.ndarray:
+    """Join to the target the other spatial clusters of its colour that lie within
+    `occluded_gap_m` of it across a gap the camera could not see: no point of the straight
+    gap between their nearest points was seen through, and most lie behind something nearer
+    the camera. Fingers closed in front of an object cut it in two (random_urdfs/133 after
+    a failed grip: its lower half became an obstacle, and the ring and pinky "met an obstacle
+    before the object"). A gap the camera saw through (the table beyond) keeps two objects of
+    one colour apart, as does the largest object size."""
+    from scipy.spatial import cKDTree
+
+    if p.occluded_gap_m <= 0 or not members.any():
+        return members
+    chroma = segment.chromaticity(vox.colour)
+    ref = chroma[members].mean(axis=0)
+    out = members.copy()
+    own = np.isin(geo, np.unique(geo[out]))
+    idx = np.flatnonzero(~own & (geo >= 0))
+    if len(idx) == 0:
+        return out
+    target = np.flatnonzero(out)
+    d, j = cKDTree(vox.hand[target]).query(vox.hand[idx], distance_upper_bound=p.occluded_gap_m)
+    hit = np.isfinite(d)
+    near, d, j = idx[hit], d[hit], j[hit]
+    for label in np.unique(geo[near]):
+        at = np.flatnonzero(geo[near] == label)
+        best = at[np.argmin(d[at])]
+        a, b = vox.hand[target[j[best]]], vox.hand[near[best]]
+        piece = geo == label
+        if np.linalg.norm(chroma[piece].mean(axis=0) - ref) > p.region_colour_threshold:
+            continue
+        steps = max(3, int(np.ceil(d[best] / p.voxel_size_m)))
+        gap = a + np.linspace(0.0, 1.0, steps + 1)[1:-1, None] * (b - a)
+        inside, through, hidden = seen_through.hidden(gap)
+        if inside < len(gap) or through > 0 or 2 * hidden < inside:
+            continue
+        grown = out | piece
+        if np.linalg.norm(np.ptp(vox.hand[grown], axis=0)) > p.max_object_extent_m:
+            continue
+        out = grown
     return out

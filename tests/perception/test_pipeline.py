@@ -176,6 +176,47 @@ def test_objects_of_one_colour_apart_are_not_joined(settings) -> None:
     assert np.count_nonzero(target & (shot.mask == second["label"])) == 0
 
 
+def _occluded_cylinder(settings):
+    """The cylinder seen by the front camera through a floating bar of another colour (a
+    finger in front of it): 2 cm tall, across the cylinder's middle, 7 cm nearer the camera."""
+    import pybullet as pb
+
+    world, _ = build_scene(settings, SceneRequest(objects=("cylinder",)), "tiny")
+    with world:
+        c = {"physicsClientId": world.client}
+        centre = world.nominal_grasp_centre_world()[:3]
+        palm_normal = world.wrist_pose()[:3, 0]  # toward the object and the camera
+        half = [0.05, 0.005, 0.01]
+        pb.createMultiBody(
+            baseMass=0.0,
+            baseCollisionShapeIndex=pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, **c),
+            baseVisualShapeIndex=pb.createVisualShape(
+                pb.GEOM_BOX, halfExtents=half, rgbaColor=[0.2, 0.2, 0.9, 1.0], **c
+            ),
+            basePosition=(centre + 0.07 * palm_normal).tolist(),
+            **c,
+        )
+        return snapshot.take(world, "front")
+
+
+def test_an_object_cut_in_two_by_something_in_front_is_one_target(settings) -> None:
+    """A bar in front of the cylinder hides a band of it across its middle, 3 cm high: the
+    pieces above and below are one target (the camera never saw the gap between them: it lies
+    behind the bar), scored against the simulator's mask. With `occluded_gap_m` 0 the target
+    is one piece, and the other is an obstacle."""
+    shot = _occluded_cylinder(settings)
+    cylinder = shot.truth["objects"][0]["label"]
+    visible = shot.mask == cylinder
+    rows = np.flatnonzero(visible.any(axis=1))
+    assert np.any(np.diff(rows) > 5)  # the cylinder's image is in two pieces
+    result = run(settings, shot)
+    assert result.scene.found, result.scene.reason
+    assert score(result, shot, cylinder).iou >= 0.9
+    off = replace(settings, perception=replace(settings.perception, occluded_gap_m=0.0))
+    split = run(off, shot)
+    assert split.scene.found and score(split, shot, cylinder).iou < 0.7
+
+
 def test_separate_objects_make_separate_clusters_and_the_seed_picks(settings) -> None:
     from sim.objects import resolve
 
