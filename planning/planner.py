@@ -678,10 +678,20 @@ class GraspPlanner:
             close_traj = self._trajectory(q_pre, [q_grasp])
         except TrajectoryError:
             return THUMB, None
-        for traj, allowed in ((pre_traj, still_pre), (close_traj, touching | still)):
+        # A link that meets the target where the hand is now (a thumb the object was pushed
+        # against) may go on meeting it on the way out to the pre-shape, which must be free.
+        on_target_now = self._on_target(q0, scene)
+        for traj, allowed, leaving in (
+            (pre_traj, still_pre, on_target_now),
+            (close_traj, touching | still, frozenset()),
+        ):
             # Its ends are q0 (where the hand is), q_pre and q_grasp (checked above).
             bad = self._trajectory_conflict(
-                traj, scene, {f: score.get(f, -np.inf) for f in allowed}, ends=False
+                traj,
+                scene,
+                {f: score.get(f, -np.inf) for f in allowed},
+                ends=False,
+                leaving=leaving,
             )
             if bad:
                 culprit = bad[0]
@@ -714,11 +724,22 @@ class GraspPlanner:
                 out.add(f)
         return out
 
+    def _on_target(self, q: np.ndarray, scene: CollisionScene) -> frozenset[str]:
+        """The finger links that meet the target model at q."""
+        pairs = scene.hand_collides(q, distance=False).pairs
+        return frozenset(link for link, part in pairs if part in _TARGET_PARTS)
+
     def _conflict_at(
-        self, q: np.ndarray, scene: CollisionScene, touching: set[str], score: Mapping[str, float]
+        self,
+        q: np.ndarray,
+        scene: CollisionScene,
+        touching: set[str],
+        score: Mapping[str, float],
+        leaving: frozenset[str] = frozenset(),
     ) -> str | None:
         """The finger to change for a collision at q (None: free). The touching fingers' links
-        may meet the target; nothing may meet anything else; no two fingers may meet."""
+        may meet the target, and so may the `leaving` links; nothing may meet anything else;
+        no two fingers may meet."""
         for a, b in scene.self_collision(q):
             fa, fb = self._finger_of(a), self._finger_of(b)
             if fa is None or fb is None:  # a finger against the palm
@@ -726,7 +747,9 @@ class GraspPlanner:
             return _lower(fa, fb, score)
         for link, part in scene.hand_collides(q, distance=False).pairs:
             f = self._finger_of(link)
-            if part in _TARGET_PARTS and (f in touching or (f is None and not self._approach)):
+            if part in _TARGET_PARTS and (
+                f in touching or link in leaving or (f is None and not self._approach)
+            ):
                 continue  # touching fingers; or the palm of a fixed wrist, as in `_resting`
             if link == PALM or f is None:
                 return THUMB
@@ -740,13 +763,17 @@ class GraspPlanner:
         touching: Mapping[str, float],
         *,
         ends: bool = True,
+        leaving: frozenset[str] = frozenset(),
     ) -> tuple[str, ...]:
         """The fingers in conflict at sampled states of traj (empty: none); without `ends`
-        only the states between its start and its end (the caller checked those)."""
+        only the states between its start and its end (the caller checked those). The
+        `leaving` links may meet the target (`_conflict_at`)."""
         times = np.linspace(0.0, traj.duration_s, _TRAJECTORY_CHECKS)
         for t in times if ends else times[1:-1]:
             q, _, _ = traj.sample(float(t))
-            culprit = self._conflict_at(self.model.clamp(q), scene, set(touching), touching)
+            culprit = self._conflict_at(
+                self.model.clamp(q), scene, set(touching), touching, leaving
+            )
             if culprit is not None:
                 return (culprit,)
         return ()
