@@ -169,6 +169,8 @@ class GraspPlanner:
         self._point_radius_m = float(point_radius_m)
         self._approach = False  # the request's wrist moves (set per plan)
         self._stay: set[str] = set()  # curl fingers that stay where they are unused (per plan)
+        # `_on_target` at the start joints, per collision scene (per plan)
+        self._on_target_at_start: dict[tuple[int, bytes], frozenset[str]] = {}
 
     # --- the whole plan --------------------------------------------------------------------
 
@@ -196,6 +198,7 @@ class GraspPlanner:
         tol = tolerances(s, request.relaxation)
         self._approach = request.wrist == "planned"
         self._stay = set()
+        self._on_target_at_start = {}
         # A replan searches a larger thumb grid (`tolerances`), and has the time for it.
         scale = s.budgets.relaxed_plan_scale if request.relaxation >= 1 else 1.0
         budget_s = (
@@ -680,7 +683,10 @@ class GraspPlanner:
             return THUMB, None
         # A link that meets the target where the hand is now (a thumb the object was pushed
         # against) may go on meeting it on the way out to the pre-shape, which must be free.
-        on_target_now = self._on_target(q0, scene)
+        key = (id(scene), q0.tobytes())  # every set of a plan starts from the same q0
+        on_target_now = self._on_target_at_start.get(key)
+        if on_target_now is None:
+            on_target_now = self._on_target_at_start[key] = self._on_target(q0, scene)
         for traj, allowed, leaving in (
             (pre_traj, still_pre, on_target_now),
             (close_traj, touching | still, frozenset()),
