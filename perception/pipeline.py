@@ -496,8 +496,8 @@ class _SeenThrough:
 
     def __call__(self, points_hand: np.ndarray) -> tuple[int, int]:
         """(points that land in the image crop in front of the camera, of them seen through)."""
-        d, z = self._readings(points_hand)
-        return len(z), int(((d > 0) & (d > z + self._tol)).sum())
+        inside, through, _ = self.hidden(points_hand)
+        return inside, through
 
     def hidden(self, points_hand: np.ndarray) -> tuple[int, int, int]:
         """(points in the crop, of them seen through, of them behind a reading nearer by more
