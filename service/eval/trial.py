@@ -179,15 +179,36 @@ def scene_layout(settings: GraspdSettings, spec: TrialSpec, attempt: int = 0):
     )
 
 
+LAYOUT_DRAWS = 25
+# Past LAYOUT_DRAWS, the first draw is set down this much farther from the palm at a time, at
+# most LAYOUT_PUSHES times.
+LAYOUT_PUSH_M = 0.005
+LAYOUT_PUSHES = 12
+
+
+def _pushed_from_palm(settings: GraspdSettings, request, distance_m: float):
+    """`request` with its target `distance_m` farther along the palm's normal (world -y for
+    the left hand in the handshake pose, +y for the right)."""
+    away = -1.0 if settings.hand.side == "left" else 1.0
+    x, y, z = request.offset_m
+    return replace(request, offset_m=(x, y + away * distance_m, z))
+
+
 def build_trial_world(settings: GraspdSettings, spec: TrialSpec, renderer: str | None = None):
     """The world of a trial: its seeded layout, re-drawn (seeded) while an object would stand
-    within `eval.clearance_m` of the hand (a person sets an object down clear of the hand)."""
+    within `eval.clearance_m` of the hand (a person sets an object down clear of the hand).
+    An object too large for any of LAYOUT_DRAWS draws to keep clear (wide_block at some
+    yaws) is set down as the first draw, farther from the palm in LAYOUT_PUSH_M steps, as a
+    person would."""
     import pybullet as pb
 
     from sim.scene import build_scene
 
-    for attempt in range(25):
-        request = scene_layout(settings, spec, attempt)
+    first = scene_layout(settings, spec, 0)
+    requests = [scene_layout(settings, spec, a) for a in range(LAYOUT_DRAWS)] + [
+        _pushed_from_palm(settings, first, k * LAYOUT_PUSH_M) for k in range(1, LAYOUT_PUSHES + 1)
+    ]
+    for request in requests:
         world, placed = build_scene(settings, request, renderer)
         clear = all(
             not pb.getClosestPoints(
@@ -198,7 +219,10 @@ def build_trial_world(settings: GraspdSettings, spec: TrialSpec, renderer: str |
         if clear:
             return world, placed, request
         world.close()
-    raise ValueError(f"no layout of {spec.object!r} keeps clear of the hand in 25 draws")
+    raise ValueError(
+        f"no layout of {spec.object!r} keeps clear of the hand in {LAYOUT_DRAWS} draws, nor "
+        f"the first set down up to {LAYOUT_PUSHES * LAYOUT_PUSH_M * 1e3:.0f} mm farther off"
+    )
 
 
 def _force_of(settings: GraspdSettings, force: str | float | None) -> float:

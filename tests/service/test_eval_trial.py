@@ -5,6 +5,8 @@ outcomes staged in the physics (the object dropped, the hand on the table, the o
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -258,3 +260,34 @@ def test_the_guided_person_moves_as_told_but_never_into_the_table() -> None:
         assert near(e.guided_table_clearance_m + 1e-3)
         assert trial.rec.table_contact_s is None
         assert len(trial.rec.guided_moves) == 2
+
+
+def test_an_object_no_draw_keeps_clear_of_the_hand_is_set_down_farther_off() -> None:
+    """wide_block at the nominal centre with no offset or yaw to draw stands 1 mm from the
+    hand, so every re-draw is the same. The person sets it down farther from the palm
+    instead, by as few LAYOUT_PUSH_M steps as keep it clear: by pybullet's closest points
+    of the hand's and the block's shapes, it keeps `eval.clearance_m` off the hand, one step
+    less does not, and it moved along the palm's normal only."""
+    import pybullet as pb
+
+    from service.eval.trial import LAYOUT_PUSH_M, build_trial_world
+    from sim.scene import build_scene
+
+    spec = TrialSpec("wide_block", "front", offset_range_m=0.0, yaw_range_deg=0.0)
+    clearance = SETTINGS.eval.clearance_m
+
+    def gap(world, body) -> float:
+        near = pb.getClosestPoints(world.hand, body, 0.1, physicsClientId=world.client)
+        return min(p[8] for p in near)
+
+    world, placed, request = build_trial_world(SETTINGS, spec, "tiny")
+    with world:
+        assert gap(world, placed[0].body) >= clearance
+    x, y, _ = request.offset_m
+    assert x == 0.0 and y < 0.0  # the left hand's palm faces world -y
+    steps = round(-y / LAYOUT_PUSH_M)
+    assert steps >= 1 and -y == pytest.approx(steps * LAYOUT_PUSH_M)
+    closer = dataclasses.replace(request, offset_m=(0.0, y + LAYOUT_PUSH_M, 0.0))
+    world, placed = build_scene(SETTINGS, closer, "tiny")
+    with world:
+        assert gap(world, placed[0].body) < clearance
