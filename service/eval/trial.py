@@ -204,11 +204,12 @@ def build_trial_world(settings: GraspdSettings, spec: TrialSpec, renderer: str |
 
     from sim.scene import build_scene
 
-    first = scene_layout(settings, spec, 0)
-    requests = [scene_layout(settings, spec, a) for a in range(LAYOUT_DRAWS)] + [
-        _pushed_from_palm(settings, first, k * LAYOUT_PUSH_M) for k in range(1, LAYOUT_PUSHES + 1)
+    draws = [scene_layout(settings, spec, a) for a in range(LAYOUT_DRAWS)]
+    pushes = [
+        _pushed_from_palm(settings, draws[0], k * LAYOUT_PUSH_M)
+        for k in range(1, LAYOUT_PUSHES + 1)
     ]
-    for request in requests:
+    for request in draws + pushes:
         world, placed = build_scene(settings, request, renderer)
         clear = all(
             not pb.getClosestPoints(
