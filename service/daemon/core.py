@@ -705,7 +705,9 @@ class Daemon:
 
     def _on_control(self, event: ControlEvent) -> None:
         if event.kind == EventKind.MOTION_STARTED:
-            arrived = self._requests.get(event.detail)
+            # Once per request: a replan starts another motion under the same id, and that
+            # is not the request's latency to the hand.
+            arrived = self._requests.pop(event.detail, None)
             if arrived is not None:
                 ms = (event.stamp_ns - arrived) / 1e6
                 self._stages["request_to_command_ms"].append(ms)
