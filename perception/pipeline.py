@@ -2,7 +2,7 @@
 
 validate -> crop to the workspace in image space -> bilateral filter -> deproject -> crop to the
 workspace box in the hand frame -> voxel subsampling -> remove the hand's own points ->
-statistical outlier removal -> RANSAC support plane -> seeded region growing -> the target's
+RANSAC support plane -> statistical outlier removal -> seeded region growing -> the target's
 model (normals, BVH, AABBs, hull, eta, principal axes, primitive) and the obstacles.
 
 Pure: a frame, the settings and the hand's posed geometry in; a `SceneModel` out. Bad input is a
@@ -229,6 +229,15 @@ def perceive(
     grid = pre.VoxelGrid.over(ws.crop_min_m, ws.crop_max_m, p.voxel_size_m)
     vox = pre.voxelize(pts_hand, pts_cam, rgb, pix, grid)
     clock.lap("voxelize")
+    # The hand's own points first: a hand-mounted camera sees the open fingers face-on, a
+    # flat patch that RANSAC takes for the support when the table is half hidden (an object
+    # knocked over in front of it), and the table's feet then land behind the palm.
+    hand_pixels = np.zeros(0, dtype=np.int64)
+    if hand is not None:
+        is_hand = near_hand(vox.hand, hand, p.hand_mask_margin_m)
+        hand_pixels = vox.subset(is_hand).pixels
+        vox = vox.subset(~is_hand)
+    clock.lap("hand_mask")
     # The support plane before the outliers: the table is most of the cloud, and removing it
     # leaves the outlier statistic to the objects (RANSAC itself is robust to outliers).
     band = None
@@ -240,12 +249,6 @@ def perceive(
         band = vox.subset(~above & (dist > -p.plane_distance_m))
         vox = vox.subset(above & ~on_plane)
     clock.lap("support_plane")
-    hand_pixels = np.zeros(0, dtype=np.int64)
-    if hand is not None:
-        is_hand = near_hand(vox.hand, hand, p.hand_mask_margin_m)
-        hand_pixels = vox.subset(is_hand).pixels
-        vox = vox.subset(~is_hand)
-    clock.lap("hand_mask")
     vox = vox.subset(
         pre.outlier_mask(vox, p.outlier_neighbours, p.outlier_std_ratio, p.outlier_radius_cells)
     )

@@ -258,6 +258,28 @@ def test_fingers_in_view_are_not_the_object(settings) -> None:
     assert score(result, shot, shot.truth["objects"][0]["label"]).iou >= 0.9
 
 
+@pytest.mark.parametrize(
+    ("obj", "raised_m"), [("cylinder", 0.05), ("cylinder", 0.07), ("block", 0.07)]
+)
+def test_the_open_hand_in_view_is_not_the_support(settings, obj: str, raised_m: float) -> None:
+    """The front camera faces the palm: the open fingers are a flat patch in the workspace.
+    With the hand held 7 cm above its usual height the table lies below the workspace box,
+    and RANSAC took the fingers for the support (normal along the palm's); the planner then
+    completed the object down to that plane, behind the palm. The support, when there is
+    one, is the table: level in the world (the left hand's -y is up)."""
+    shot = shoot(settings, (obj,), "front", offset_m=(0.0, 0.0, -raised_m))
+    result = run(settings, shot)
+    scene = result.scene
+    assert scene.found, scene.reason
+    plane = scene.support_plane_cam
+    # At 5 cm the table still crosses the workspace: it must be found, and level.
+    assert plane is not None or raised_m > 0.06
+    if plane is not None:
+        up_hand = np.asarray(scene.hand_T_cam)[:3, :3] @ np.asarray(plane.normal)
+        assert up_hand @ np.array([0.0, -1.0, 0.0]) > np.cos(np.radians(5.0)), up_hand
+    assert score(result, shot, shot.truth["objects"][0]["label"]).iou >= 0.95
+
+
 def _frame_with(shot, **changes) -> RGBDFrame:
     return replace(shot.frame, **changes)
 
