@@ -94,8 +94,12 @@ def grasp_and_hold(client: DaemonClient, cid: str, **body) -> list[dict]:
         n,
     )
     events = [e for e in client.events[n:] if e.get("id") == cid]
-    summary = [(e["event"], e.get("detail") or e.get("reason") or "") for e in client.events[n:]]
-    assert end["event"] == "holding", summary
+    if end["event"] != "holding":
+        # Every event, untruncated: the assertion rewriter would cut the list after a few.
+        summary = "\n".join(
+            f"  {e['event']}: {e.get('detail') or e.get('reason') or ''}" for e in client.events[n:]
+        )
+        pytest.fail(f"the grasp {cid!r} ended {end['event']!r}, not holding:\n{summary}")
     return events
 
 
