@@ -230,8 +230,9 @@ def perceive(
     vox = pre.voxelize(pts_hand, pts_cam, rgb, pix, grid)
     clock.lap("voxelize")
     # The hand's own points first: a hand-mounted camera sees the open fingers face-on, a
-    # flat patch that RANSAC takes for the support when the table is half hidden (an object
-    # knocked over in front of it), and the table's feet then land behind the palm.
+    # flat patch that RANSAC took for the support when little table lay in the workspace (the
+    # hand held high, an object knocked over in front of it); the planner then completed the
+    # object down to that "support", beside the palm.
     hand_pixels = np.zeros(0, dtype=np.int64)
     if hand is not None:
         is_hand = near_hand(vox.hand, hand, p.hand_mask_margin_m)
