@@ -232,7 +232,7 @@ def perceive(
     # The hand's own points first: a hand-mounted camera sees the open fingers face-on, a
     # flat patch that RANSAC took for the support when little table lay in the workspace (the
     # hand held high, an object knocked over in front of it); the planner then completed the
-    # object down to that "support", beside the palm.
+    # object down to that "support", at the palm.
     hand_pixels = np.zeros(0, dtype=np.int64)
     if hand is not None:
         is_hand = near_hand(vox.hand, hand, p.hand_mask_margin_m)

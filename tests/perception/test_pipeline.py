@@ -265,7 +265,7 @@ def test_the_open_hand_in_view_is_not_the_support(settings, obj: str, raised_m: 
     """The front camera faces the palm: the open fingers are a flat patch in the workspace.
     With the hand held 7 cm above its usual height the table lies below the workspace box,
     and RANSAC took the fingers for the support (normal along the palm's); the planner then
-    completed the object down to that plane, behind the palm. The support, when there is
+    completed the object down to that plane, at the palm. The support, when there is
     one, is the table: level in the world (the left hand's -y is up)."""
     shot = shoot(settings, (obj,), "front", offset_m=(0.0, 0.0, -raised_m))
     result = run(settings, shot)
