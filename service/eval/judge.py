@@ -56,13 +56,14 @@ class GraspOutcome:
 class Carry:
     """The object while carried: its centre in the hand frame at times t_s (n,), from the
     start of the hold; how far it rose in the world since it was grasped; whether it ended in
-    the hand."""
+    the hand; how far it had risen when the lift ended (None: not recorded)."""
 
     t_s: np.ndarray
     hand_p_obj: np.ndarray  # (n, 3)
     rise_m: float
     in_hand: bool
     on_table: bool
+    lift_rise_m: float | None = None
 
     @property
     def slip_m(self) -> float:
@@ -89,6 +90,14 @@ def _carry_failure(carry: Carry, lift_m: float, bound_m: float) -> tuple[str | N
     slip = carry.slip_m
     if not carry.in_hand or carry.on_table:
         where = "on the table" if carry.on_table else "out of the hand"
+        left = carry.lift_rise_m
+        if left is not None and lift_m > 0.0 and left < lift_m - bound_m:
+            # The grip let go as the hand rose: the track of the hold, which starts after the
+            # lift, says nothing of it (an object left on the table does not move in it).
+            return "dropped", (
+                f"the lift left the object behind: it rose {max(left, 0.0) * 1e3:.0f} mm of "
+                f"{lift_m * 1e3:.0f}, and ended {where}"
+            )
         return "dropped", f"the object ended {where} ({slip * 1e3:.0f} mm from its grip)"
     if slip >= bound_m:
         return "slipped", f"the object moved {slip * 1e3:.1f} mm in the hand"

@@ -705,7 +705,7 @@ class _Trial:
             if k % every == 0 or k == n - 1:
                 track.append((self._t(), self._hand_p_obj()))
 
-    def _carry_of(self, track: list, z0: float) -> Carry:
+    def _carry_of(self, track: list, z0: float, lift_rise_m: float | None = None) -> Carry:
         in_hand = bool(self.world.finger_contacts_with(self.target.body))
         on_table = self.world.touches(self.target.body, self.world.table)
         return Carry(
@@ -714,6 +714,7 @@ class _Trial:
             self._obj_z() - z0,
             in_hand,
             on_table,
+            lift_rise_m,
         )
 
     def carry(self) -> tuple[Carry, Carry | None]:
@@ -731,10 +732,11 @@ class _Trial:
         # The measure is the movement during the hold; how far the object settled in
         # the grip while the table's support went away (it tilts about the grip) is reported.
         self.rec.lift_shift_m = float(np.linalg.norm(track[-1][1] - track[0][1]))
+        lift_rise = self._obj_z() - z0
         track = [track[-1]]
         top = lifted(e.lift_s)
         self._carry("hold", e.hold_s, lambda t: top, track)
-        hold = self._carry_of(track, z0)
+        hold = self._carry_of(track, z0, lift_rise)
         if not self.spec.shake:
             return hold, None
         w = 2 * math.pi * e.shake_frequency_hz

@@ -66,6 +66,45 @@ def test_a_dropped_object_fails_as_dropped_wherever_its_track_ends() -> None:
     assert v.failure == "dropped"  # squeezed against the table is not carried
 
 
+def test_an_object_the_lift_left_on_the_table_says_so() -> None:
+    """The grip let go as the hand rose: the object rose 3 mm of the 100 and stayed on the
+    table, so the hold's track (which starts after the lift) shows it still. The detail says
+    the lift left it behind, not "0 mm from its grip". An object that rose with the hand and
+    fell during the hold keeps its slip in the detail."""
+    left = Carry(
+        np.linspace(0, 5, 50),
+        np.tile([0.05, 0.0, 0.04], (50, 1)),
+        0.003,
+        False,
+        True,
+        lift_rise_m=0.003,
+    )
+    v = judge(HELD, left, None, EVAL)
+    assert (v.success, v.failure) == (False, "dropped")
+    assert (
+        v.detail == "the lift left the object behind: it rose 3 mm of 100, and ended on the table"
+    )
+    track = still()
+    track[25:, 2] = -0.08  # fell 8 cm out of the grip half-way through the hold
+    fell = Carry(
+        np.linspace(0, 5, 50),
+        np.array([0.05, 0.0, 0.14]) + track,
+        0.01,
+        False,
+        True,
+        lift_rise_m=0.10,
+    )
+    toppled = Carry(left.t_s, left.hand_p_obj, -0.004, False, True, lift_rise_m=-0.004)
+    assert judge(HELD, toppled, None, EVAL).detail.startswith(
+        "the lift left the object behind: it rose 0 mm"
+    )
+    v = judge(HELD, fell, None, EVAL)
+    assert (v.failure, v.detail) == (
+        "dropped",
+        "the object ended on the table (80 mm from its grip)",
+    )
+
+
 def test_the_hand_touching_the_table_fails_first_whatever_else_happened() -> None:
     for outcome in (
         GraspOutcome(True, target_fingers=("thumb", "index"), table_contact_s=0.4),
