@@ -125,7 +125,13 @@ def test_a_hung_planner_is_late_replaced_and_the_grasp_still_holds(daemon) -> No
             os.kill(pid, signal.SIGCONT)
     lost = [e for e in c.events[n:] if e["event"] == "worker_lost"]
     assert lost and lost[0]["worker"] == "planner" and "late" in lost[0]["detail"]
-    assert any(e["event"] == "planning" and e["why"] == "the plan is late" for e in events)
+    # The watchdog replans at once on a fresh scene ("planning"), or, when the latest scene was
+    # planned on already or went stale (perception stalled on a loaded machine), on the next
+    # one ("replanning on the next scene"). Either way the reason is the late plan.
+    replans = ("planning", "replanning on the next scene")
+    assert any(e["event"] in replans and e["why"] == "the plan is late" for e in events), [
+        (e["event"], e.get("why")) for e in events
+    ]
     release(c, "f-hung-release")
 
 

@@ -188,6 +188,22 @@ def test_a_late_plan_is_replaced_and_its_answer_ignored() -> None:
     assert s.mode == Mode.PLANNING
 
 
+def test_a_late_plan_with_no_newer_scene_waits_for_the_next_one() -> None:
+    """The watchdog fires, but the latest scene is the one planned on: the replan waits for
+    the next scene, and names the late plan as its reason (a CI run took this path)."""
+    s = sup()
+    data = to_planning(s)
+    late = int(SUP.plan_late_ms * MS) + 2 * MS
+    acts = s.on_tick(late)
+    assert "plan" not in kinds(acts) and s.mode == Mode.PERCEIVING
+    (e,) = [a.data for a in acts if a.kind == "event"]
+    assert e["event"] == "replanning on the next scene" and e["why"] == "the plan is late"
+    acts = s.on_scene(scene(), late + MS)
+    (p,) = [a for a in acts if a.kind == "plan"]
+    assert p.data["attempt"] == data["attempt"] + 1
+    assert s.on_plan(data["attempt"], plan(), late + 2 * MS) == []  # the old attempt's answer
+
+
 def test_the_plan_clock_stops_while_no_planner_has_it() -> None:
     s = sup()
     to_planning(s)
