@@ -526,6 +526,7 @@ class EvalSettings:
     workers: int = field(metadata=bounds(ge=0, le=256))
     trial_stall_s: float = field(metadata=bounds(gt=0.0, le=7200.0))
     guided_moves: int = field(metadata=bounds(ge=0, le=10))
+    guided_reasks: int = field(metadata=bounds(ge=0, le=10))
     guided_max_move_m: float = field(metadata=bounds(gt=0.0, le=0.5))
     guided_move_s: float = field(metadata=bounds(gt=0.0, le=10.0))
     guided_table_clearance_m: float = field(metadata=bounds(ge=0.0, le=0.1))

@@ -247,8 +247,15 @@ def report_failure(verb: str, event: Mapping[str, Any], side: str) -> None:
     err(f"{verb} failed: {event.get('event')}" + (f" ({fields})" if fields else ""))
     guidance = move_guidance(event.get("offset_m"), side)
     if guidance:
-        first = "release the grip first (graspctl release), then " if _release_first(event) else ""
-        err(first + guidance + f", then {verb} again")
+        if _release_first(event):
+            # Measured with the fingers on an object they may have pushed: asked again with
+            # the hand open, the daemon measures it afresh (and may plan from where it is).
+            err(
+                f"release the grip first (graspctl release) and {verb} again: the fingers hid "
+                f"the object; if it is still out of reach, {guidance}, then {verb} again"
+            )
+        else:
+            err(guidance + f", then {verb} again")
 
 
 def _release_first(event: Mapping[str, Any]) -> bool:
@@ -324,7 +331,7 @@ def event_line(event: Mapping[str, Any], side: str, with_id: bool = False) -> st
     if event.get("event") == "out_of_reach":
         guidance = move_guidance(event.get("offset_m"), side)
         if guidance and _release_first(event):
-            guidance = "release first, then " + guidance
+            guidance = "release first and ask again; if still out of reach, " + guidance
         line += f" -> {guidance}" if guidance else ""
     return line
 

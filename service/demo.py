@@ -197,7 +197,7 @@ def _say(event: dict, t0: float) -> None:
     ):
         extra = str(event.get("detail") or event.get("reason") or event.get("kind") or "")
         if kind == "out_of_reach" and event.get("release_first") is True:
-            extra += " (release the grip before moving the hand)"
+            extra += " (release the grip and ask again before moving the hand)"
     print(f"  {time.monotonic() - t0:6.2f} s  {kind:<14} {extra}")
 
 

@@ -279,13 +279,14 @@ def build_report(
             lines.append(f"- `{r['key']}`: {r.get('failure')}: {r.get('detail', '')}")
         lines.append("")
 
-    guided = [r for r in rows if r.get("guided_moves_mm")]
+    guided = [r for r in rows if r.get("guided_moves_mm") or r.get("guided_reasks")]
     lines += ["## Trials in which the person moved the hand as told", ""]
     lines.append(
         "A fixed wrist is the person's arm: told `out_of_reach`, the seeded person moves the "
         f"hand by the offset the answer names (at most {e.guided_max_move_m * 100:g} cm, up to "
-        f"{e.guided_moves} time(s)) and asks again (docs/evaluation.md). "
-        f"{len(guided)} of {len(rows)} trials did"
+        f"{e.guided_moves} time(s)) and asks again; an answer given with the fingers on the "
+        f"object is first asked again from the open hand (up to {e.guided_reasks} time(s); "
+        f"docs/evaluation.md). {len(guided)} of {len(rows)} trials did"
         + (f"; {sum(1 for r in guided if r.get('success'))} of them succeeded." if guided else ".")
     )
     lines.append("")
@@ -293,8 +294,12 @@ def build_report(
         moves = "; ".join(
             "(" + ", ".join(f"{v:+.0f}" for v in m) + ") mm" for m in r["guided_moves_mm"]
         )
+        asked = r.get("guided_reasks") or 0
+        did = ([f"asked again open-handed {asked}x"] if asked else []) + (
+            [f"moved {moves} (world)"] if moves else []
+        )
         verdict = "ok" if r.get("success") else r.get("failure")
-        lines.append(f"- `{r['key']}`: moved {moves} (world); {verdict}")
+        lines.append(f"- `{r['key']}`: {'; '.join(did)}; {verdict}")
     if guided:
         lines.append("")
 

@@ -108,6 +108,7 @@ class TrialResult:
     slip_mm: float | None  # the object's largest movement in the hand during the hold
     lift_shift_mm: float | None  # its movement in the hand during the lift (reported)
     guided_moves_mm: list[list[float]]  # the person's moves when told out_of_reach (world)
+    guided_reasks: int  # times the person let go and asked again from the open hand
     shake_ok: bool | None
     shake_failure: str | None
     shake_slip_mm: float | None
@@ -264,6 +265,7 @@ class _Record:
     first_touch: dict[str, np.ndarray] = field(default_factory=dict)  # finger -> world point
     lift_shift_m: float | None = None  # the object's movement in the hand during the lift
     guided_moves: list[list[float]] = field(default_factory=list)  # world mm, as told
+    reasks: int = 0  # released and asked again before moving (`_ask_again_open`)
 
 
 class _Trial:
@@ -588,15 +590,33 @@ class _Trial:
 
     def grasp(self) -> GraspOutcome:
         self.control.begin(self.world.hand_state())
-        moves_left = self.s.eval.guided_moves if self.spec.wrist == "fixed" else 0
+        fixed = self.spec.wrist == "fixed"
+        moves_left = self.s.eval.guided_moves if fixed else 0
+        reasks_left = self.s.eval.guided_reasks if fixed else 0
         while True:
             outcome = self._grasp_once()
             if outcome.failure != "out_of_reach" or moves_left <= 0:
                 return outcome
-            moves_left -= 1
-            self._move_as_told(self.rec.terminal or {})
-            if self.rec.terminal is not None:  # a fault while the hand moved
+            told = self.rec.terminal or {}
+            if told.get("release_first") is True and reasks_left > 0:
+                # The advice was measured with the fingers on the object they had just pushed
+                # (and hid from the camera): of 17 such moves in docs/results, 1 ended held.
+                # The person lets go and asks again; the hand has not moved, so no move is spent.
+                reasks_left -= 1
+                self._ask_again_open()
+            else:
+                moves_left -= 1
+                self._move_as_told(told)
+            if self.rec.terminal is not None:  # a fault while the hand opened or moved
                 return self._failed(self.rec.terminal)
+
+    def _ask_again_open(self) -> None:
+        """The person releases the grip, and the next grasp command (a new request, timed
+        from its own first frame) measures the object with the hand open."""
+        self.rec.terminal = None
+        self.rec.reasks += 1
+        self._release_before_moving()
+        self.rec.first_frame_v = self.rec.first_command_v = None
 
     def _move_as_told(self, event: dict[str, Any]) -> None:
         """The person follows an `out_of_reach` answer: the hand moves by its offset (hand
@@ -929,6 +949,7 @@ def run_trial(
             slip_mm=verdict.slip_mm,
             lift_shift_mm=None if rec.lift_shift_m is None else rec.lift_shift_m * 1e3,
             guided_moves_mm=list(rec.guided_moves),
+            guided_reasks=rec.reasks,
             shake_ok=verdict.shake_ok,
             shake_failure=verdict.shake_failure,
             shake_slip_mm=verdict.shake_slip_mm,

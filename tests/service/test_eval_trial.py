@@ -227,6 +227,72 @@ def test_the_guided_person_opens_the_hand_before_moving_it() -> None:
     assert [e["event"] for e in trial.rec.events][-2:] == ["release", "released"]
 
 
+def _staged_answers(trial, answers: list[dict | None], seen: list[dict]) -> None:
+    """The trial's grasp requests answered from a script instead of the planner: each request
+    records the simulator's hand (joints, wrist pose) when it was made, then ends with the next
+    answer (an `out_of_reach` event, or None: holding)."""
+    from service.eval.judge import GraspOutcome
+
+    def once() -> GraspOutcome:
+        seen.append(
+            {
+                "q": np.array(trial.world.hand_state().positions_rad),
+                "wrist": trial.world.wrist_pose().copy(),
+            }
+        )
+        answer = answers.pop(0)
+        if answer is None:
+            return GraspOutcome(True)
+        trial.rec.terminal = {"event": "out_of_reach", **answer}
+        return trial._failed(trial.rec.terminal)
+
+    trial._grasp_once = once
+
+
+@pytest.mark.parametrize("reasks", [1, 0])
+def test_advice_given_with_the_fingers_on_the_object_is_asked_again_open_handed(reasks) -> None:
+    """After a failed closing the advice was measured on an object the fingers rested on (and
+    pushed, and hid): of 17 moves on such advice in docs/results, 1 ended held. Staged: the
+    fingers half closed, the first answer `release_first` with one offset, the second (asked
+    with the hand open) another. The person releases and asks again before moving: by the
+    simulator, the second request finds the fingers open and the wrist where it was, and the
+    hand then moves by the second answer's offset, not the first's; no move is spent on it.
+    With `guided_reasks` 0 the person moves on the first answer."""
+    from service.eval.trial import _Trial, build_trial_world
+
+    settings = dataclasses.replace(
+        SETTINGS, eval=dataclasses.replace(SETTINGS.eval, guided_moves=1, guided_reasks=reasks)
+    )
+    spec = TrialSpec("cylinder", "front")
+    first = {"offset_m": [0.0, 0.0, -0.04], "release_first": True}
+    second = {"offset_m": [-0.03, 0.0, 0.0], "release_first": False}
+    world, placed, _ = build_trial_world(settings, spec, "tiny")
+    with world:
+        trial = _Trial(settings, spec, world, placed, None, False)
+        trial.control.begin(world.hand_state())
+        half = (trial.model.lower_act + trial.model.upper_act) / 2
+        trial.control.set_target(half)
+        for _ in range(1500):
+            trial._step("grasp", 0.0)
+        start = world.wrist_pose().copy()
+        seen: list[dict] = []
+        _staged_answers(trial, [first, second, None] if reasks else [first, None], seen)
+        outcome = trial.grasp()
+        end = world.wrist_pose()
+    assert outcome.held
+    moved = end[:3, 3] - start[:3, 3]
+    if reasks:
+        assert len(seen) == 3 and trial.rec.reasks == 1
+        assert np.allclose(seen[1]["wrist"], start, atol=1e-3)  # asked again where it was
+        assert np.allclose(seen[1]["q"], trial.sup.open_q, atol=0.05)  # ... with the hand open
+        told = second["offset_m"]
+    else:
+        assert len(seen) == 2 and trial.rec.reasks == 0
+        told = first["offset_m"]
+    assert np.allclose(moved, start[:3, :3] @ told, atol=2e-3), moved
+    assert len(trial.rec.guided_moves) == 1
+
+
 def test_the_guided_person_moves_as_told_but_never_into_the_table() -> None:
     """The person's move, staged without a planner: told to go 3 cm along the palm's normal,
     the hand goes there (the simulator's own wrist pose is the truth); told to go 20 cm down,

@@ -369,10 +369,14 @@ def test_out_of_reach_after_the_fingers_moved_says_to_release_first(
     out = graspctl(graspctl_bin, loopback_endpoint, "grasp", "--wait")
     assert out.returncode == 1, out.stderr
     assert (
-        "release the grip first (graspctl release), then move the hand 30 mm toward the wrist "
-        "(30 mm in all), then grasp again" in out.stderr
+        "release the grip first (graspctl release) and grasp again: the fingers hid the object; "
+        "if it is still out of reach, move the hand 30 mm toward the wrist (30 mm in all), "
+        "then grasp again" in out.stderr
     )
-    assert "-> release first, then move the hand 30 mm toward the wrist" in out.stdout
+    assert (
+        "-> release first and ask again; if still out of reach, move the hand 30 mm toward "
+        "the wrist" in out.stdout
+    )
 
 
 def test_grasp_wait_times_out_with_exit_4(
