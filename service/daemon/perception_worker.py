@@ -80,13 +80,15 @@ def _meta(scene, frame, seed, world_T_hand, perceive_ms: float) -> dict:
 
 
 def perception_main(conn: Connection, settings: GraspdSettings) -> None:
+    # Lowered before the imports: open3d's take seconds of CPU, and a restarted worker
+    # importing at the daemon's priority would take it from the simulator while the hand holds.
+    with contextlib.suppress(OSError):
+        os.setpriority(os.PRIO_PROCESS, 0, settings.daemon.perception_nice)
     from perception.pipeline import perceive
     from service.perceive_cli import hand_model
     from service.remote_devices import RemoteCamera
     from service.zenoh_io import session
 
-    with contextlib.suppress(OSError):
-        os.setpriority(os.PRIO_PROCESS, 0, settings.daemon.perception_nice)
     zs = settings.zenoh
     keys = wire.DeviceKeys(zs.key_prefix)
     beat_s = settings.daemon.worker_heartbeat_s

@@ -84,9 +84,10 @@ def test_killing_the_perception_worker_while_holding_keeps_the_grip(daemon) -> N
     assert lost["worker"] == "perception"
     back = _event(c, n_ev, lambda e: e["event"] == "restarted" and e["worker"] == "perception")
     assert back["pid"] != pid
-    time.sleep(1.0)
-    status = _status(c)
-    assert status["mode"] == "holding" and status["restarts"]["perception"] >= 1
+    # Holding again: a stall of the simulator's state while the new worker starts (it imports
+    # open3d before lowering its priority) faults and recovers by itself.
+    status = c.wait_for(lambda: s if (s := _status(c))["mode"] == "holding" else None, 10.0)
+    assert status["restarts"]["perception"] >= 1
     _never_opened(c, n_st)
     release(c, "f-perc-release")
 

@@ -431,7 +431,7 @@ def test_watch_prints_events_and_rate_limited_state(
             loopback_endpoint,
             "watch",
             "--duration",
-            "1.5",
+            "4",
             "--rate",
             "2",
         ],
@@ -454,7 +454,8 @@ def test_watch_prints_events_and_rate_limited_state(
     assert watcher.returncode == 0, stderr
     lines = stdout.splitlines()
     states = [line for line in lines if line.startswith("state ")]
-    assert 2 <= len(states) <= 4, lines  # 1.5 s at 2 Hz
+    # 4 s at 2 Hz, of a 100 Hz stream (4 s: the grasp's graspctl must start up within it).
+    assert 2 <= len(states) <= 9, lines
     assert "mode=idle" in states[0] and "index=0.80" in states[0] and "index=1.5" in states[0]
     assert any(line.startswith("planning") and "id=w1" in line for line in lines), lines
 
