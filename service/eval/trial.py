@@ -600,7 +600,7 @@ class _Trial:
             told = self.rec.terminal or {}
             if told.get("release_first") is True and reasks_left > 0:
                 # The advice was measured with the fingers on the object they had just pushed
-                # (and hid from the camera): of 17 such moves in docs/results, 1 ended held.
+                # (and hid from the camera): of 17 such moves in the 9c238b0 run, 1 ended held.
                 # The person lets go and asks again; the hand has not moved, so no move is spent.
                 reasks_left -= 1
                 self._ask_again_open()

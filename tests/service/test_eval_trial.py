@@ -252,7 +252,7 @@ def _staged_answers(trial, answers: list[dict | None], seen: list[dict]) -> None
 @pytest.mark.parametrize("reasks", [1, 0])
 def test_advice_given_with_the_fingers_on_the_object_is_asked_again_open_handed(reasks) -> None:
     """After a failed closing the advice was measured on an object the fingers rested on (and
-    pushed, and hid): of 17 moves on such advice in docs/results, 1 ended held. Staged: the
+    pushed, and hid): of 17 moves on such advice in the 9c238b0 run, 1 ended held. Staged: the
     fingers half closed, the first answer `release_first` with one offset, the second (asked
     with the hand open) another. The person releases and asks again before moving: by the
     simulator, the second request finds the fingers open and the wrist where it was, and the
