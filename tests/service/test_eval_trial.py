@@ -198,6 +198,14 @@ def test_a_person_who_moves_the_hand_as_told_out_of_reach_then_holds_it() -> Non
     assert result.guided_moves_mm == []
 
 
+def _close_halfway(trial) -> None:
+    """Stage a failed closing's end: the fingers driven halfway closed, as a plain target."""
+    trial.control.begin(trial.world.hand_state())
+    trial.control.set_target((trial.model.lower_act + trial.model.upper_act) / 2)
+    for _ in range(1500):
+        trial._step("grasp", 0.0)
+
+
 def test_the_guided_person_opens_the_hand_before_moving_it() -> None:
     """A failed closing leaves fingers resting on the object; moved like that, the hand
     dragged random_urdfs/394 6 cm along. Staged: the fingers half closed, then the advice.
@@ -215,11 +223,7 @@ def test_the_guided_person_opens_the_hand_before_moving_it() -> None:
     world, placed, _ = build_trial_world(SETTINGS, spec, "tiny")
     with world:
         trial = _Trial(SETTINGS, spec, world, placed, watch, False)
-        trial.control.begin(world.hand_state())
-        half = (trial.model.lower_act + trial.model.upper_act) / 2
-        trial.control.set_target(half)
-        for _ in range(1500):
-            trial._step("grasp", 0.0)
+        _close_halfway(trial)
         closed = np.array(world.hand_state().positions_rad)
         assert np.all(closed[3:] - trial.model.lower_act[3:] > 0.2)  # the curl fingers closed
         trial._move_as_told({"offset_m": (-0.03, 0.0, 0.0)})
@@ -269,11 +273,7 @@ def test_advice_given_with_the_fingers_on_the_object_is_asked_again_open_handed(
     world, placed, _ = build_trial_world(settings, spec, "tiny")
     with world:
         trial = _Trial(settings, spec, world, placed, None, False)
-        trial.control.begin(world.hand_state())
-        half = (trial.model.lower_act + trial.model.upper_act) / 2
-        trial.control.set_target(half)
-        for _ in range(1500):
-            trial._step("grasp", 0.0)
+        _close_halfway(trial)
         start = world.wrist_pose().copy()
         seen: list[dict] = []
         _staged_answers(trial, [first, second, None] if reasks else [first, None], seen)
