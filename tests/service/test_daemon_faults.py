@@ -84,8 +84,8 @@ def test_killing_the_perception_worker_while_holding_keeps_the_grip(daemon) -> N
     assert lost["worker"] == "perception"
     back = _event(c, n_ev, lambda e: e["event"] == "restarted" and e["worker"] == "perception")
     assert back["pid"] != pid
-    # Holding again: a stall of the simulator's state while the new worker starts (it imports
-    # open3d before lowering its priority) faults and recovers by itself.
+    # Holding again: a stall of the simulator's state while the new worker starts (its
+    # imports take seconds of CPU) faults and recovers by itself.
     status = c.wait_for(lambda: s if (s := _status(c))["mode"] == "holding" else None, 10.0)
     assert status["restarts"]["perception"] >= 1
     _never_opened(c, n_st)
