@@ -116,6 +116,15 @@ def primitive_problem(problem: GraspProblem) -> GraspProblem:
     return _with_target(problem, "primitive", *primitive_surface(problem.primitive))
 
 
+def shape_problem(problem: GraspProblem) -> GraspProblem:
+    """What the shape-based fallback plans against: the primitive's surface, or, when no
+    primitive fits (a free-form mesh, an object the fingers hide), the measured points and
+    their mirror image, which stands for the unseen back."""
+    if problem.primitive.kind == "none":
+        return completed_problem(problem)
+    return primitive_problem(problem)
+
+
 def _with_target(
     problem: GraspProblem, kind: str, points: np.ndarray, normals: np.ndarray
 ) -> GraspProblem:
@@ -171,12 +180,7 @@ def fallback_grasp(
     parameters and the budget; each finger runs the ordinary job against the primitive. A
     power grasp's thumb must be opposed by some finger's contact normal to `opposition_cos`
     (`most_opposed`; -1: any touch will do)."""
-    # No primitive fits (a free-form mesh): the fingers close on the measured points and
-    # their mirror image, which stands for the unseen back.
-    if problem.primitive.kind == "none":
-        prim = completed_problem(problem)
-    else:
-        prim = primitive_problem(problem)
+    prim = shape_problem(problem)
     precision = object_extent(problem.primitive) <= precision_max_extent_m
     curl = ("index", "middle") if precision else ("index", "middle", "ring", "pinky")
     chosen: dict[str, Candidate | None] = {f: None for f in ("ring", "pinky")}

@@ -53,7 +53,7 @@ from perception.types import ObjectModel, Plane, Primitive, SceneModel
 from planning.closing import close_limits
 from planning.collision import PALM, TARGET, TARGET_PRIMITIVE, CollisionScene, plane_to_hand
 from planning.completion import completed_extent
-from planning.fallback import FallbackGrasp, fallback_grasp, primitive_problem
+from planning.fallback import FallbackGrasp, fallback_grasp, shape_problem
 from planning.finger_jobs import (
     CURL_FINGERS,
     OPEN_BLOCKED,
@@ -504,10 +504,11 @@ class GraspPlanner:
     def _refill(
         self, base_job: FingerJob, problem: GraspProblem, failed: Mapping[str, str]
     ) -> dict[str, FingerOutcome]:
-        """Failed fingers re-planned inline against the primitive (the per-finger fallback)."""
+        """Failed fingers re-planned inline against the primitive, or the mirror-completed
+        points when none fits (the per-finger fallback)."""
         if not failed:
             return {}
-        prim = primitive_problem(problem)
+        prim = shape_problem(problem)
         out = {}
         for f in failed:
             job = dataclasses.replace(base_job, finger=f, problem=prim)

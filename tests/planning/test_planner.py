@@ -339,6 +339,50 @@ def test_a_crashed_worker_falls_back_for_its_finger(
     check_against_truth(planner, plan, truth["objects"][0])
 
 
+def test_a_failed_job_on_a_shapeless_object_falls_back_to_the_completed_points(
+    settings: GraspdSettings,
+) -> None:
+    """No primitive fits the bunny (kind "none"), so the failed finger is re-planned against
+    the measured points and their mirror image, as the whole-hand fallback does: a finger's
+    failure on a free-form mesh is not a planning error (it was one: a stall during a closing
+    left the fingers hiding a cylinder, and the replan died on "no surface for a primitive")."""
+    from planning.finger_jobs import run_finger_job
+
+    def index_raises(state, job, clock=None):
+        if job.finger == "index":
+            raise RuntimeError("a bug in the index finger's job")
+        return run_finger_job(state, job, clock)
+
+    scene, truth = perceive_shot(settings, objects=("bunny.obj@0.039",))
+    assert scene.target.primitive_hand.kind == "none"
+    planner = make_planner(settings, job_fn=index_raises)
+    plan = planner.plan(scene, planner.model.neutral())
+    assert plan.ok, plan.reason
+    assert any("index" in n and "raised" in n for n in plan.notes), plan.notes
+    assert plan.fingers["index"].source in ("fallback", "open")
+    # No planned contact inside the mesh: the true mesh (pybullet_data's file at the spec's
+    # scale, posed by the simulator's truth) measured by open3d's signed distance.
+    obj = truth["objects"][0]
+    contacts = np.array([fp.contact_hand for fp in plan.fingers.values() if fp.touching])
+    assert len(contacts) >= 2
+    sdf = mesh_sdf(obj["shape"]["path"], 0.039, np.asarray(obj["hand_T_obj"]), contacts)
+    assert np.all(sdf >= -SEEN_CONTACT_TOL_M), sdf
+    assert np.all(sdf <= 0.02), sdf  # and on the object, not in the air beside it
+
+
+def mesh_sdf(path: str, scale: float, hand_T_obj: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Signed distance (m, negative inside) of hand-frame points to a scaled mesh file."""
+    import open3d as o3d
+
+    mesh = o3d.io.read_triangle_mesh(path)
+    mesh.scale(scale, center=np.zeros(3))
+    mesh.transform(hand_T_obj)
+    rays = o3d.t.geometry.RaycastingScene()
+    rays.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+    query = o3d.core.Tensor(points.astype(np.float32))
+    return rays.compute_signed_distance(query).numpy().astype(np.float64)
+
+
 def test_a_hung_worker_is_killed_and_its_finger_falls_back(
     settings: GraspdSettings, pool: WorkerPool
 ) -> None:
