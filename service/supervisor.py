@@ -390,9 +390,11 @@ class Supervisor:
 
     def _state_back(self, event: ControlEvent, now_ns: int) -> list[Action]:
         """The hand's state flows again after a stale spell. Back in place (a stall of the
-        link or the machine), the interrupted mode resumes: idle and holding stay so, a motion
-        is planned again, a release goes on. Back elsewhere (a new device), the fault stays
-        for the person to acknowledge."""
+        link or the machine), the interrupted mode resumes: idle and holding stay so, a
+        closing closes on (grip control kept its bookkeeping through the fault; a replan
+        would perceive an object the fingers now hide, and start again from a half-closed
+        hand), an approach is planned again, a release goes on. Back elsewhere (a new
+        device), the fault stays for the person to acknowledge."""
         if self.mode != Mode.FAULT:
             return []
         if not event.detail.startswith("in place"):
@@ -405,7 +407,7 @@ class Supervisor:
             return []  # back in place, but the fault is another one: it stays
         was, self.fault = self._fault_from, ""
         back = self._event("recovered", detail="the hand's state is back in place", was=was.value)
-        if was in (Mode.IDLE, Mode.HOLDING):
+        if was in (Mode.IDLE, Mode.HOLDING) or (was == Mode.CLOSING and self._plan is not None):
             self.mode = was
             return [Action("acknowledge"), back]
         if was == Mode.RELEASING:

@@ -163,6 +163,33 @@ def test_a_simulator_stalled_in_mid_approach_recovers_and_the_grasp_holds(daemon
     release(c, "f-stall-release")
 
 
+def test_a_simulator_stalled_in_mid_closing_closes_on_without_a_new_plan(daemon) -> None:
+    """The same stall while the fingers close: the closing goes on once the state is back.
+    A replan there perceived an object the fingers hid (its primitive gone) and started
+    again from a half-closed hand; nothing is planned again, and the grasp holds."""
+    c = daemon.client
+    sim = _status(c)["processes"]["simulator"]
+    n = len(c.events)
+    assert c.grasp(id="f-stall-close")["ok"]
+    closing = _event(c, n, lambda e: e.get("id") == "f-stall-close" and e["event"] == "closing")
+    os.kill(sim, signal.SIGSTOP)
+    try:
+        time.sleep(2 * SETTINGS.control.stale_state_ms / 1e3)
+    finally:
+        os.kill(sim, signal.SIGCONT)
+    end = _event(
+        c, n, lambda e: e.get("id") == "f-stall-close" and e["event"] in ("holding", "gave_up")
+    )
+    after = c.events[c.events.index(closing) + 1 :]
+    seen = "; ".join(f"{e['event']} {e.get('detail') or e.get('why') or ''}" for e in after)
+    assert end["event"] == "holding", seen
+    faults = [e for e in after if e["event"] == "fault"]
+    assert faults and faults[0]["was"] == "closing", seen
+    assert any(e["event"] == "recovered" for e in after), seen
+    assert not any(e["event"].startswith(("planning", "replanning")) for e in after), seen
+    release(c, "f-stall-close-release")
+
+
 def test_killing_the_simulator_is_a_fault_that_holds_and_waits_for_stop(daemon) -> None:
     c = daemon.client
     grasp_and_hold(c, "f-sim")

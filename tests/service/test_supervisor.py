@@ -368,6 +368,18 @@ def test_a_stall_of_the_hand_state_recovers_in_place_but_a_new_device_waits() ->
     s.on_control(event(EventKind.STATE_BACK, "in place"), 4 * MS)
     assert s.mode == Mode.PERCEIVING
     assert "plan" in kinds(s.on_scene(scene(), 5 * MS))
+    # Mid-closing, the closing goes on: no new plan from a scene the fingers hide.
+    s = sup()
+    data = to_planning(s)
+    s.on_plan(data["attempt"], plan(), 2 * MS)
+    s.on_control(event(EventKind.TARGET_REACHED), 3 * MS)
+    assert s.mode == Mode.CLOSING
+    s.on_control(stale, 4 * MS)
+    acts = s.on_control(event(EventKind.STATE_BACK, "in place"), 5 * MS)
+    assert s.mode == Mode.CLOSING and kinds(acts) == ["acknowledge", "event"]
+    assert s.on_scene(scene(), 6 * MS) == []
+    s.on_grip(GripOutput(np.zeros(7), np.zeros(5), (), True), 7 * MS)
+    assert s.mode == Mode.HOLDING
     # Back elsewhere (a restarted simulator): the person acknowledges.
     s = sup()
     to_holding(s)
