@@ -233,6 +233,8 @@ class PlanningParams:
     clearance_margin_m: float = field(metadata=bounds(ge=0.0, le=0.1))
     candidates_per_finger: int = field(metadata=bounds(ge=1, le=1000))
     pool_workers: int = field(metadata=bounds(ge=1, le=64))
+    pool_hang_s: float = field(metadata=bounds(ge=0.0, le=60.0))
+    pool_respawn_nice: int = field(metadata=bounds(ge=0, le=19))
     scoring: ScoringWeights
     rrt: RRTStarSettings
     ik: IKSettings

@@ -6,10 +6,22 @@ planner that is late must not hold a finger's worker hostage, and a segfault in 
 library must cost one job, not the pool. So each worker here owns one duplex `Pipe`, and the
 pool can kill and replace exactly one worker:
 
-- a job that passes its deadline ends `timeout`: its worker is terminated (then killed) and a
-  fresh worker is spawned in its place, re-running the initializer;
+- a job that passes its deadline ends `timeout` at once for its caller. Its worker gets
+  `hang_grace_s` more to come back (a job that checks its own budget, as a finger's does, is
+  late only because the machine was busy, and returns soon after); if it has not by then it
+  is hung, and is terminated (then killed) and a fresh worker spawned in its place,
+  re-running the initializer. Killing at the deadline itself made a loaded machine worse: a
+  respawn costs a warm-up (about a second of CPU on two cores), which made the next plan's
+  jobs late, whose workers were killed in turn (a daemon under test starved its simulator so
+  that each approach faulted, and the grasp gave up);
 - a worker that dies mid-job (segfault, `os._exit`) ends its job `crashed`, and is replaced the
-  same way;
+  same way.
+
+A replacement runs `respawn_nice` nicer than the pool's owner, for the rest of its life (an
+unprivileged process cannot raise its priority back). Its start (an interpreter, the imports,
+the initializer: about a second of CPU) comes while the hand may be moving, and at the owner's
+priority it took the CPU from the processes that move it: a daemon's simulator ran at half
+speed for that second, so each approach tripped the tracking check;
 - an exception inside the job ends it `error` with the traceback text; the worker stays.
 
 Every worker uses the `spawn` start method (zenoh and other native libraries break under fork).
@@ -85,8 +97,9 @@ class JobResult:
 
     status: `ok` (value is fn's return value), `error` (fn raised; error is the traceback
     text), `timeout` (the job's deadline or the gather's deadline passed; a running job's worker
-    was killed and replaced), `crashed` (the worker died during the job, or no worker was left
-    to run it; error says which). `elapsed_s` counts from submit to the end, on the pool's clock.
+    is replaced unless it is back within the pool's hang grace), `crashed` (the worker died
+    during the job, or no worker was left to run it; error says which). `elapsed_s` counts
+    from submit to the end, on the pool's clock.
     """
 
     job_id: int
@@ -110,6 +123,8 @@ class _Worker:
     spawned_ns: int
     state: _State = _State.STARTING
     job_id: int | None = None
+    # Its job was ended `timeout` while it ran: replaced at this time unless it is back first.
+    hung_at_ns: int | None = None
     failure: str = ""
     stopped: bool = False  # its process has been reaped and closed
 
@@ -124,10 +139,12 @@ class _Job:
 
 @dataclass
 class PoolStats:
-    """Counters for telemetry: how often the pool had to replace a worker or retire a slot."""
+    """Counters for telemetry: how often the pool had to replace a worker or retire a slot, and
+    how often a worker whose job timed out came back within the hang grace (late, not hung)."""
 
     replaced: int = 0
     start_failures: int = 0
+    late_back: int = 0
 
 
 def _worker_main(
@@ -190,6 +207,9 @@ class WorkerPool:
     stop_timeout_s: how long `close()` lets workers finish after the stop message before it
         terminates them.
     kill_grace_s: how long a terminated worker gets to exit before it is killed.
+    hang_grace_s: how long past its job's timeout a busy worker may take to come back before
+        it is taken for hung and replaced (0: replaced at the timeout).
+    respawn_nice: how much nicer than this process a replacement worker runs (0-19).
     """
 
     def __init__(
@@ -201,18 +221,26 @@ class WorkerPool:
         start_timeout_s: float,
         stop_timeout_s: float = 2.0,
         kill_grace_s: float = 1.0,
+        hang_grace_s: float = 1.0,
+        respawn_nice: int = 0,
         clock_ns: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         if size < 1:
             raise ValueError(f"pool size must be at least 1, got {size}")
         if start_timeout_s <= 0:
             raise ValueError(f"start_timeout_s must be positive, got {start_timeout_s}")
+        if not hang_grace_s >= 0:
+            raise ValueError(f"hang_grace_s must be >= 0, got {hang_grace_s}")
+        if not 0 <= respawn_nice <= 19:
+            raise ValueError(f"respawn_nice must be 0-19, got {respawn_nice}")
         self._ctx = multiprocessing.get_context("spawn")
         self._initializer = initializer
         self._init_args = init_args
         self._start_timeout_ns = int(start_timeout_s * _NS_PER_S)
         self._stop_timeout_s = stop_timeout_s
         self._kill_grace_s = kill_grace_s
+        self._hang_grace_ns = int(hang_grace_s * _NS_PER_S)
+        self._respawn_nice = respawn_nice
         self._clock_ns = clock_ns
         self._jobs: dict[int, _Job] = {}
         self._queue: deque[int] = deque()
@@ -346,7 +374,8 @@ class WorkerPool:
 
     # ---------------------------------------------------------------- workers
 
-    def _spawn(self) -> _Worker:
+    def _spawn(self, nice: int = 0) -> _Worker:
+        """A new worker process, `nice` nicer than this one."""
         parent_conn, child_conn = self._ctx.Pipe(duplex=True)
         process = self._ctx.Process(
             target=_worker_main,
@@ -358,6 +387,12 @@ class WorkerPool:
         )
         try:
             process.start()
+            if nice and process.pid is not None:
+                # Set from here, at once: the child's imports come before any code of ours
+                # runs in it (unpickling the initializer imports its module).
+                with contextlib.suppress(OSError):
+                    mine = os.getpriority(os.PRIO_PROCESS, 0)
+                    os.setpriority(os.PRIO_PROCESS, process.pid, min(mine + nice, 19))
         except BaseException:
             parent_conn.close()
             raise
@@ -386,7 +421,7 @@ class WorkerPool:
     def _replace(self, slot: int) -> None:
         """Stop the worker in `slot` and spawn a fresh one there: the pool keeps its size."""
         self._stop_process(self._workers[slot])
-        self._workers[slot] = self._spawn()
+        self._workers[slot] = self._spawn(self._respawn_nice)
         self.stats.replaced += 1
 
     def _retire(self, slot: int, reason: str) -> None:
@@ -412,9 +447,21 @@ class WorkerPool:
             self._finish(job, "timeout", None, f"{reason} while the job was queued")
             return
         slot = job.worker_slot
-        pid = self._workers[slot].process.pid
-        self._finish(job, "timeout", None, f"{reason}; worker pid {pid} killed and replaced")
-        self._replace(slot)
+        w = self._workers[slot]
+        if self._hang_grace_ns == 0:
+            self._finish(
+                job, "timeout", None, f"{reason}; worker pid {w.process.pid} killed and replaced"
+            )
+            self._replace(slot)
+            return
+        grace_s = self._hang_grace_ns / _NS_PER_S
+        self._finish(
+            job,
+            "timeout",
+            None,
+            f"{reason}; worker pid {w.process.pid} is replaced unless back in {grace_s:g} s",
+        )
+        w.hung_at_ns = self._clock_ns() + self._hang_grace_ns
 
     def _dispatch(self) -> None:
         """Hand queued jobs to idle workers, oldest first."""
@@ -445,6 +492,7 @@ class WorkerPool:
             for w in self._workers
             if w.state is _State.STARTING
         ]
+        wake_ns += [w.hung_at_ns for w in self._workers if w.hung_at_ns is not None]
         if until_ns is not None:
             wake_ns.append(until_ns)
         timeout_s = min([_MAX_WAIT_S, *((t - now) / _NS_PER_S for t in wake_ns)])
@@ -504,13 +552,20 @@ class WorkerPool:
                     self._finish(job, "error", None, payload)
             w.state = _State.IDLE
             w.job_id = None
+            if w.hung_at_ns is not None:  # a late worker is back: not hung
+                w.hung_at_ns = None
+                self.stats.late_back += 1
 
     def _expire(self) -> None:
-        """Time out jobs past their deadline, and retire workers that never became ready."""
+        """Time out jobs past their deadline, replace the workers hung past their grace, and
+        retire workers that never became ready."""
         now = self._clock_ns()
         for job in list(self._jobs.values()):
             if job.result is None and now >= job.handle.deadline_ns:
                 self._time_out(job, "the job's deadline passed")
+        for slot, w in enumerate(self._workers):
+            if w.hung_at_ns is not None and now >= w.hung_at_ns:
+                self._replace(slot)
         for slot, w in enumerate(self._workers):
             if w.state is _State.STARTING and now >= w.spawned_ns + self._start_timeout_ns:
                 self._retire(slot, f"worker pid {w.process.pid} was not ready in time")

@@ -134,6 +134,8 @@ def run(args: argparse.Namespace, settings: GraspdSettings) -> int:
                             settings.workspace.nominal_grasp_centre_m,
                         ),
                         start_timeout_s=60.0,
+                        hang_grace_s=ps.params.pool_hang_s,
+                        respawn_nice=ps.params.pool_respawn_nice,
                     )
                 )
                 pool.warm_up()

@@ -109,7 +109,14 @@ def run(
         samples.setdefault(name, []).append(ms / 1e3)
 
     init = (settings.hand.urdf, settings.hand.side, settings.workspace.nominal_grasp_centre_m)
-    with WorkerPool(ps.params.pool_workers, warm_worker, init, start_timeout_s=120.0) as pool:
+    with WorkerPool(
+        ps.params.pool_workers,
+        warm_worker,
+        init,
+        start_timeout_s=120.0,
+        hang_grace_s=ps.params.pool_hang_s,
+        respawn_nice=ps.params.pool_respawn_nice,
+    ) as pool:
         pool.warm_up()
         pooled = GraspPlanner(ps, pool=pool, **kw)
         inline = GraspPlanner(ps, model=pooled.model, **kw)

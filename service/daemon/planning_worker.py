@@ -55,6 +55,8 @@ def _pool(settings: GraspdSettings):
         warm_worker,
         (settings.hand.urdf, settings.hand.side, settings.workspace.nominal_grasp_centre_m),
         start_timeout_s=settings.daemon.start_timeout_s,
+        hang_grace_s=settings.planning.pool_hang_s,
+        respawn_nice=settings.planning.pool_respawn_nice,
     )
     pool.warm_up()
     return pool

@@ -383,7 +383,7 @@ def mesh_sdf(path: str, scale: float, hand_T_obj: np.ndarray, points: np.ndarray
     return rays.compute_signed_distance(query).numpy().astype(np.float64)
 
 
-def test_a_hung_worker_is_killed_and_its_finger_falls_back(
+def test_a_hung_worker_costs_only_its_finger_which_falls_back(
     settings: GraspdSettings, pool: WorkerPool
 ) -> None:
     scene, truth = perceive_shot(settings)

@@ -97,20 +97,30 @@ def test_a_worker_dying_mid_job_gives_crashed_and_is_replaced(
     assert_gone(list(pids_before - pids_after))
 
 
+def outlast_the_hang_grace(pool: WorkerPool) -> None:
+    """Keep the pool pumping (a job on the other worker) until a worker whose job timed out
+    just now is past its hang grace (1 s), so that it is replaced before the next test."""
+    assert run(pool, pool_jobs.sleep_then, 1.5, 0.0).status == "ok"
+
+
 def test_a_job_past_its_deadline_times_out_and_the_pool_still_serves(pool: WorkerPool) -> None:
     pids_before = set(pool.worker_pids())
-    # The job would sleep 60 s; the gather's 30 s bound proves the pool stopped it.
+    replaced_before = pool.stats.replaced
+    # The job would sleep 60 s; the gather's 30 s bound proves the caller was not kept.
     result = run(pool, pool_jobs.sleep_then, 60.0, 1.0, deadline_s=0.5)
     assert result.status == "timeout"
     assert result.value is None
     assert "deadline" in result.error
-    pids_after = set(pool.worker_pids())
-    assert len(pids_after) == 2 and len(pids_before & pids_after) == 1
-    assert_gone(list(pids_before - pids_after))
     results = pool.gather(
         [pool.submit(pool_jobs.scaled, 1.0, deadline_s=JOB_DEADLINE_S) for _ in range(4)], GATHER_S
     )
     assert [r.status for r in results] == ["ok"] * 4
+    # Not back within the hang grace: hung, so replaced.
+    outlast_the_hang_grace(pool)
+    pids_after = set(pool.worker_pids())
+    assert len(pids_after) == 2 and len(pids_before & pids_after) == 1
+    assert pool.stats.replaced == replaced_before + 1
+    assert_gone(list(pids_before - pids_after))
 
 
 def test_the_gathers_overall_deadline_bounds_the_wait(pool: WorkerPool) -> None:
@@ -120,6 +130,7 @@ def test_the_gathers_overall_deadline_bounds_the_wait(pool: WorkerPool) -> None:
     assert slow_result.status == "timeout"
     assert fast_result.status == "ok"
     assert run(pool, pool_jobs.scaled, 1.0).status == "ok"
+    outlast_the_hang_grace(pool)
 
 
 def test_more_jobs_than_workers_all_complete(pool: WorkerPool) -> None:
@@ -215,3 +226,61 @@ def test_deadlines_are_read_on_the_injected_clock() -> None:
         (busy_result,) = pool.gather([busy], 1000.0)
         assert busy_result.status == "ok" and busy_result.value == 7.0
         assert pool.capacity == 1 and pool.stats.replaced == 0
+
+
+def test_a_late_worker_that_comes_back_is_kept_and_a_hung_one_is_replaced() -> None:
+    """A job past its deadline ends `timeout` at once; its worker is replaced only when it is
+    not back within the hang grace. Timed on an injected clock: real time plays no part."""
+    fake_ns = [0]
+    with WorkerPool(
+        1,
+        pool_jobs.init_state,
+        (3.0,),
+        start_timeout_s=START_TIMEOUT_S,
+        stop_timeout_s=0.3,
+        hang_grace_s=10.0,
+        clock_ns=lambda: fake_ns[0],
+    ) as pool:
+        pool.warm_up()
+        (pid,) = pool.worker_pids()
+        late = pool.submit(pool_jobs.sleep_then, 0.5, 1.0, deadline_s=5.0)
+        fake_ns[0] += 6 * 10**9
+        (late_result,) = pool.gather([late], 1000.0)
+        assert late_result.status == "timeout" and "unless back in 10 s" in late_result.error
+        # It comes back (its result discarded) and serves the next job: nobody was killed.
+        (after,) = pool.gather([pool.submit(pool_jobs.scaled, 2.0, deadline_s=1000.0)], 1000.0)
+        assert after.status == "ok" and after.value == 6.0
+        assert pool.worker_pids() == [pid]
+        assert pool.stats.late_back == 1 and pool.stats.replaced == 0
+        # A hung one: still busy past the grace, so replaced, and the new worker serves.
+        hung = pool.submit(pool_jobs.sleep_then, 3600.0, 1.0, deadline_s=5.0)
+        fake_ns[0] += 6 * 10**9
+        assert pool.gather([hung], 1000.0)[0].status == "timeout"
+        assert pool.worker_pids() == [pid]  # within its grace
+        fake_ns[0] += 11 * 10**9
+        (served,) = pool.gather([pool.submit(pool_jobs.scaled, 1.0, deadline_s=1000.0)], 1000.0)
+        assert served.status == "ok" and served.value == 3.0
+        assert pool.stats.replaced == 1 and pool.stats.late_back == 1
+        (new_pid,) = pool.worker_pids()
+        assert new_pid != pid
+        assert_gone([pid])
+
+
+def test_a_replacement_worker_runs_nicer_than_the_first_ones() -> None:
+    """The kernel's own account of each worker's priority: the first workers run at the
+    owner's, a replacement for a dead one `respawn_nice` below it (its warm-up must not take
+    the CPU from what moves the hand)."""
+    mine = os.getpriority(os.PRIO_PROCESS, 0)
+    with WorkerPool(
+        1, pool_jobs.init_state, (1.0,), start_timeout_s=START_TIMEOUT_S, respawn_nice=3
+    ) as pool:
+        pool.warm_up()
+        (first,) = pool.worker_pids()
+        assert os.getpriority(os.PRIO_PROCESS, first) == mine
+        assert run(pool, pool_jobs.hard_exit, 1).status == "crashed"
+        assert run(pool, pool_jobs.scaled, 1.0).status == "ok"  # the replacement serves
+        (second,) = pool.worker_pids()
+        assert second != first
+        assert os.getpriority(os.PRIO_PROCESS, second) == min(mine + 3, 19)
+    with pytest.raises(ValueError, match="respawn_nice"):
+        WorkerPool(1, None, start_timeout_s=START_TIMEOUT_S, respawn_nice=20)
