@@ -291,6 +291,17 @@ class Supervisor:
             return self._state_back(event, now_ns)
         if event.kind in EXECUTION_HALTS and self.mode in (Mode.APPROACHING, Mode.CLOSING):
             return self._replan(now_ns, f"execution halted: {event.kind}: {event.detail}")
+        if (
+            event.kind == EventKind.TRACKING_ERROR
+            and self.mode in (Mode.PERCEIVING, Mode.PLANNING)
+            and self._fingers_moved
+        ):
+            # The hand waits, still, for the plan that follows a failed closing. A finger that
+            # pressed on the object, then lost its contact reading (it slid off, or the touch
+            # is too light to count), is now short of its command: hold it where it is
+            # measured and go on with the replan. Faulting here ended a trial's grasp on a
+            # pinky 0.47 rad short of a press it no longer felt.
+            return [Action("hold", "release_blocked")]
         if event.kind == EventKind.COMMAND_REFUSED and self.mode in (
             Mode.APPROACHING,
             Mode.CLOSING,

@@ -405,6 +405,26 @@ def test_a_failed_grip_plans_again_and_never_opens() -> None:
     assert "plan" in kinds(s.on_scene(scene(), 5 * MS))
 
 
+def test_a_finger_short_of_its_press_while_a_failed_grip_replans_is_held_not_a_fault() -> None:
+    s = sup()
+    data = to_planning(s)
+    s.on_plan(data["attempt"], plan(), 2 * MS)
+    s.on_control(event(EventKind.TARGET_REACHED), 3 * MS)
+    s.on_grip(GripOutput(np.zeros(7), np.zeros(5), (), False, "contact on pinky only"), 4 * MS)
+    assert s.mode == Mode.PERCEIVING
+    short = event(EventKind.TRACKING_ERROR, "joints [6] off their command by up to 0.47 rad")
+    acts = s.on_control(short, 5 * MS)
+    assert [(a.kind, a.data) for a in acts] == [("hold", "release_blocked")]
+    assert s.mode == Mode.PERCEIVING  # the replan goes on
+    assert "plan" in kinds(s.on_scene(scene(), 6 * MS))
+    assert s.on_control(short, 7 * MS)[0].data == "release_blocked" and s.mode == Mode.PLANNING
+    # Before any finger moved, the same error is a fault: something moved a hand at rest.
+    s = sup()
+    to_planning(s)
+    s.on_control(short, 2 * MS)
+    assert s.mode == Mode.FAULT
+
+
 def test_a_plan_out_of_time_is_planned_again_at_once_on_the_same_scene() -> None:
     s = sup()
     data = to_planning(s)
