@@ -24,7 +24,9 @@ Rules a person relies on:
   motion (tracking bound, unexpected contact): plan again on the latest scene (waiting for a
   newer one when the latest was already tried), with relaxation 1 then 2 (the shape-based
   fallback first), at most `max_replans` times; then give up, idle, holding. Out of reach is
-  not retried: the person must move, and the event says how far.
+  not retried: the person must move, and the event says how far. A stall of the hand's state
+  in mid-approach replans too, but it was not the plan's fault: it keeps the relaxation, and
+  such replans are counted apart (at most `max_replans` of them as well).
 - Holding, the object perceived more than `slip_bound_m` from where it was first seen gripped
   (in the hand frame), `slip_frames` frames running, is slip: the grip tightens (within its
   limits) and the event says so.
@@ -113,6 +115,7 @@ class Supervisor:
     _planned_stamp: int | None = None  # the stamp of the scene the last attempt planned on
     _attempt: int = 0
     _replans: int = 0
+    _stall_replans: int = 0  # replans after a stall of the hand's state: not the plan's fault
     _plan_ns: int = 0
     _plan: Any = None
     _planned_scene: Any = None
@@ -180,7 +183,7 @@ class Supervisor:
         args = cmd.args
         self.command_id = cmd.id
         self._request = {"wrist": args.wrist, "force_n": args.force_n, "seed": args.seed_pixel}
-        self._replans = 0
+        self._replans = self._stall_replans = 0
         self._planned_stamp = None
         seed = [Action("seed", args.seed_pixel)]
         if self._usable(self._scene, now_ns):
@@ -211,6 +214,7 @@ class Supervisor:
             "command_id": self.command_id,
             "fault": self.fault or None,
             "replans": self._replans,
+            "stall_replans": self._stall_replans,
         }
 
     # --- inputs ------------------------------------------------------------------------------
@@ -424,7 +428,11 @@ class Supervisor:
         if was == Mode.RELEASING:
             self.mode = was
             return [Action("acknowledge"), Action("open", self.open_q), back]
-        return [Action("acknowledge"), back, *self._replan(now_ns, "the hand's state stalled")]
+        return [
+            Action("acknowledge"),
+            back,
+            *self._replan(now_ns, "the hand's state stalled", stalled=True),
+        ]
 
     def _to_fault(self, why: str) -> list[Action]:
         was = self.mode
@@ -452,14 +460,21 @@ class Supervisor:
         }
         return [Action("plan", data), self._event("planning", why=why, relaxation=relaxation)]
 
-    def _replan(self, now_ns: int, why: str, same_scene: bool = False) -> list[Action]:
+    def _replan(
+        self, now_ns: int, why: str, same_scene: bool = False, stalled: bool = False
+    ) -> list[Action]:
         acts = [Action("stop_wrist")] if self._wrist_pending else []
-        return [*acts, *self._plan_again(now_ns, why, same_scene)]
+        return [*acts, *self._plan_again(now_ns, why, same_scene, stalled)]
 
-    def _plan_again(self, now_ns: int, why: str, same_scene: bool) -> list[Action]:
-        self._replans += 1
+    def _plan_again(self, now_ns: int, why: str, same_scene: bool, stalled: bool) -> list[Action]:
+        # A stall says nothing about the plan: no wider tolerances for it (the relaxation
+        # follows `_replans`), but a hand that keeps stalling still ends the grasp.
+        if stalled:
+            self._stall_replans += 1
+        else:
+            self._replans += 1
         self._wrist_pending = False
-        if self._replans > self.settings.max_replans:
+        if max(self._replans, self._stall_replans) > self.settings.max_replans:
             return self._give_up(why)
         if same_scene:
             self._planned_stamp = None  # the scene may be planned on again

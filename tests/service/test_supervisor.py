@@ -390,6 +390,35 @@ def test_a_stall_of_the_hand_state_recovers_in_place_but_a_new_device_waits() ->
     assert s.mode == Mode.IDLE
 
 
+def test_a_stall_in_mid_approach_replans_without_relaxing_and_stalls_have_their_own_cap() -> None:
+    """A stall says nothing about the plan: its replan keeps relaxation 0 and does not spend
+    the plan's retries; a hand that stalls at every approach still gives up, holding."""
+    stale = event(EventKind.STALE_STATE, "no new hand state for 251 ms")
+    back = event(EventKind.STATE_BACK, "in place")
+    s = sup()
+    data = to_planning(s)
+    t = 2 * MS
+    for k in range(SUP.max_replans):
+        s.on_plan(data["attempt"], plan(), t)
+        s.on_control(stale, t + MS)
+        s.on_control(back, t + 2 * MS)
+        (data,) = [a.data for a in s.on_scene(scene(), t + 3 * MS) if a.kind == "plan"]
+        assert data["relaxation"] == 0, k
+        assert s.status()["replans"] == 0 and s.status()["stall_replans"] == k + 1
+        t += 10 * MS
+    # A failed plan after them is the first real retry: relaxation 1.
+    acts = s.on_plan(data["attempt"], NoFeasibleGrasp("none fits"), t)
+    assert s.mode == Mode.PERCEIVING and s.status()["replans"] == 1
+    (data,) = [a.data for a in s.on_scene(scene(), t + MS) if a.kind == "plan"]
+    assert data["relaxation"] == 1
+    # One stall more than max_replans: it gives up, and nothing opens.
+    s.on_plan(data["attempt"], plan(), t + 2 * MS)
+    s.on_control(stale, t + 3 * MS)
+    acts = s.on_control(back, t + 4 * MS)
+    assert "gave_up" in [a.data["event"] for a in acts if a.kind == "event"]
+    assert "open" not in kinds(acts) and s.mode == Mode.IDLE
+
+
 def test_a_failed_grip_plans_again_and_never_opens() -> None:
     s = sup()
     data = to_planning(s)
