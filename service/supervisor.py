@@ -116,6 +116,7 @@ class Supervisor:
     _attempt: int = 0
     _replans: int = 0
     _stall_replans: int = 0  # replans after a stall of the hand's state: not the plan's fault
+    _grip_failed: bool = False  # the last closing failed; its replan has not moved the hand yet
     _plan_ns: int = 0
     _plan: Any = None
     _planned_scene: Any = None
@@ -184,6 +185,7 @@ class Supervisor:
         self.command_id = cmd.id
         self._request = {"wrist": args.wrist, "force_n": args.force_n, "seed": args.seed_pixel}
         self._replans = self._stall_replans = 0
+        self._grip_failed = False
         self._planned_stamp = None
         seed = [Action("seed", args.seed_pixel)]
         if self._usable(self._scene, now_ns):
@@ -241,6 +243,7 @@ class Supervisor:
             return []  # a late answer to an attempt the watchdog already replaced
         if result.ok:
             self._plan = result
+            self._grip_failed = False  # the new plan's motion starts from here
             self.mode = Mode.APPROACHING
             self._wrist_pending = result.wrist == "planned"
             summary = self._event(
@@ -298,14 +301,18 @@ class Supervisor:
         if (
             event.kind == EventKind.TRACKING_ERROR
             and self.mode in (Mode.PERCEIVING, Mode.PLANNING)
-            and self._fingers_moved
+            and self._grip_failed
         ):
             # The hand waits, still, for the plan that follows a failed closing. A finger that
             # pressed on the object, then lost its contact reading (it slid off, or the touch
             # is too light to count), is now short of its command: hold it where it is
             # measured and go on with the replan. Faulting here ended a trial's grasp on a
-            # pinky 0.47 rad short of a press it no longer felt.
-            return [Action("hold", "release_blocked")]
+            # pinky 0.47 rad short of a press it no longer felt. Anywhere else a tracking
+            # error of a hand at rest is a fault: something moved it.
+            return [
+                Action("hold", "release_blocked"),
+                self._event("held_short", detail=event.detail),
+            ]
         if event.kind == EventKind.COMMAND_REFUSED and self.mode in (
             Mode.APPROACHING,
             Mode.CLOSING,
@@ -333,6 +340,7 @@ class Supervisor:
             # put it. Plan again from here (the grip stays as it is until the new plan moves).
             # A finger still closing on something too lightly to count as contact is held
             # where it is: driven on, it would trip the tracking check (`release_blocked`).
+            self._grip_failed = True
             return [
                 *acts,
                 Action("hold", "release_blocked"),
@@ -408,7 +416,8 @@ class Supervisor:
         link or the machine), the interrupted mode resumes: idle and holding stay so, a
         closing closes on (grip control kept its bookkeeping through the fault; a replan
         would perceive an object the fingers now hide, and start again from a half-closed
-        hand), an approach is planned again, a release goes on. Back elsewhere (a new
+        hand), a grasp waiting for a scene waits on, an approach or a plan in flight (its
+        answer was dropped in the fault) is planned again, a release goes on. Back elsewhere (a new
         device), the fault stays for the person to acknowledge."""
         if self.mode != Mode.FAULT:
             return []
@@ -422,7 +431,10 @@ class Supervisor:
             return []  # back in place, but the fault is another one: it stays
         was, self.fault = self._fault_from, ""
         back = self._event("recovered", detail="the hand's state is back in place", was=was.value)
-        if was in (Mode.IDLE, Mode.HOLDING) or (was == Mode.CLOSING and self._plan is not None):
+        if was in (Mode.IDLE, Mode.HOLDING, Mode.PERCEIVING, Mode.CLOSING):
+            # Grip control stays on through a fault (the daemon's and the trials' grip step
+            # run in `fault` too), so a closing goes on where it paused; a grasp waiting for
+            # a scene still waits for one.
             self.mode = was
             return [Action("acknowledge"), back]
         if was == Mode.RELEASING:
@@ -534,6 +546,7 @@ class Supervisor:
         self._plan = None
         self._wrist_pending = False
         self._grip_centre = None
+        self._grip_failed = False
         self.fault = ""
 
     def _event(self, kind: str, cid: str | None = None, **fields: Any) -> Action:

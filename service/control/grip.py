@@ -92,7 +92,8 @@ class GripController:
     _fingers: dict[str, _Finger] = field(default_factory=lambda: {f: _Finger() for f in FINGERS})
     _targets: np.ndarray | None = None
     _max_force: float = 0.0
-    _updates: int = 0  # since close()
+    _updates: int = 0  # since close(), with a new hand state each
+    _last_stamp: int | None = None  # the hand state of the last update
     _resumed: bool = False  # taken over by resume(), not started by close()
     _needed: int = 0  # fingers in contact that hold (the thumb among them); set by close()
     _cap: np.ndarray | None = None  # no target past this (7,): the plan's limit, the joints'
@@ -125,6 +126,7 @@ class GripController:
             np.array(q_grasp, dtype=np.float64), self.joint_lower, self.joint_upper
         )
         self._updates = 0
+        self._last_stamp = None
         self._resumed = False
         # A grasp planned with fewer fingers than min_fingers holds with all of them (never
         # with the thumb alone).
@@ -149,6 +151,7 @@ class GripController:
             np.array(state.positions_rad, dtype=np.float64), self.joint_lower, self.joint_upper
         )
         self._updates = 0
+        self._last_stamp = None
         self._resumed = True
         self._cap = np.array(self.joint_upper, dtype=np.float64)
         self._needed = self.settings.min_fingers
@@ -189,7 +192,13 @@ class GripController:
             raise RuntimeError("close() first: there is no grasp to control")
         thr = self.settings.contact_threshold_n
         events: list[str] = []
-        self._updates += 1
+        # Counts (the closing's timeout, a slip's quiet updates) go by hand states, not by
+        # calls: through a stall of the hand's state the same state comes again and again,
+        # and counted, it timed out a closing that the stall had merely paused.
+        fresh = state.stamp_ns != self._last_stamp
+        self._last_stamp = state.stamp_ns
+        if fresh:
+            self._updates += 1
         for i, f in enumerate(FINGERS):
             g = self._fingers[f]
             c = float(state.contact_n[i])
@@ -207,7 +216,7 @@ class GripController:
             ):
                 g.phase = Phase.MISSED  # it closed all the way to its target: nothing there
                 events.append(f"{f}: no contact at the end of its closing")
-            elif g.phase == Phase.HOLDING:
+            elif g.phase == Phase.HOLDING and fresh:
                 g.quiet = g.quiet + 1 if c < 0.5 * thr else 0
                 if g.quiet == self.settings.slip_ticks:
                     before = g.force_n

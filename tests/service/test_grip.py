@@ -3,6 +3,8 @@ contact, slip tightening within the strongest level, faults weakening (never ope
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -21,9 +23,15 @@ USED = ("thumb", "index", "middle", "ring")  # the pinky is left open by this pl
 FORCE = GRIP.levels_n["medium"]
 
 
-def state(q: np.ndarray, contact=(0, 0, 0, 0, 0), faults=None) -> HandState:
+_STAMPS = itertools.count(1)
+
+
+def state(
+    q: np.ndarray, contact=(0, 0, 0, 0, 0), faults=None, stamp_ns: int | None = None
+) -> HandState:
+    """A hand state, by default a new one (its own stamp) each call, as the hand sends them."""
     return HandState(
-        stamp_ns=0,
+        stamp_ns=next(_STAMPS) if stamp_ns is None else stamp_ns,
         positions_rad=np.array(q, dtype=float),
         velocities_rad_s=np.zeros(7),
         joint_names=ACTUATED_JOINTS,
@@ -223,9 +231,9 @@ def test_fingers_that_felt_the_object_and_lost_it_hold_nothing() -> None:
     g = closing()
     contact = [3.0 if f in USED else 0.0 for f in FINGERS]
     g.update(state(Q_GRASP, contact))  # all four felt it: holding phase
-    moving = state(Q_GRASP, (0, 0, 0, 0, 0))
-    moving.velocities_rad_s[:] = 1.0  # closing in after the lost object
     for _ in range(GRIP.slip_ticks + 1):
+        moving = state(Q_GRASP, (0, 0, 0, 0, 0))
+        moving.velocities_rad_s[:] = 1.0  # closing in after the lost object
         out = g.update(moving)
     assert not out.holding and not out.failed  # still pressing on
     for _ in range(2):
@@ -254,3 +262,22 @@ def test_too_few_fingers_or_a_closing_that_never_ends_fails() -> None:
         q[CLOSING_JOINT[f]] = min(Q_GRASP[CLOSING_JOINT[f]] + GRIP.reach_rad, HI[CLOSING_JOINT[f]])
     out = g.update(state(q, contact=(0, 0, 0, 0, 0)))  # everything closed on air
     assert not out.holding and out.failed == "contact on no finger only"
+
+
+def test_a_stalled_hand_state_does_not_count_toward_the_closing_timeout_or_a_slip() -> None:
+    """Through a stall the same hand state comes again and again: a closing paused by it does
+    not time out, and a holding finger's quiet reading is one reading, not a slip."""
+    g = closing()
+    touch = np.array([0.0, 3.0, 0.0, 0.0, 0.0])  # the index touches, the others still close
+    frozen = state(Q_GRASP - 0.3, contact=touch, stamp_ns=10**9)
+    for _ in range(2 * GRIP.close_timeout_updates):
+        out = g.update(frozen)
+    assert not out.failed and not out.holding and not any("slip" in e for e in out.events)
+    assert g.phase("index") == Phase.HOLDING
+    lost = state(Q_GRASP - 0.3, contact=np.zeros(5), stamp_ns=2 * 10**9)
+    events = [e for _ in range(3 * GRIP.slip_ticks) for e in g.update(lost).events]
+    assert not any("slip" in e for e in events)  # one state, however often it is read
+    # Fresh states count again: the closing ends in its timeout.
+    for _ in range(GRIP.close_timeout_updates):
+        out = g.update(state(Q_GRASP - 0.3, contact=touch))
+    assert out.failed and "still closing" in out.failed

@@ -380,6 +380,15 @@ def test_a_stall_of_the_hand_state_recovers_in_place_but_a_new_device_waits() ->
     assert s.on_scene(scene(), 6 * MS) == []
     s.on_grip(GripOutput(np.zeros(7), np.zeros(5), (), True), 7 * MS)
     assert s.mode == Mode.HOLDING
+    # Waiting for a scene, it waits on, and nothing is counted.
+    s = sup()
+    s.on_command(command("grasp"), MS)
+    assert s.mode == Mode.PERCEIVING
+    s.on_control(stale, 2 * MS)
+    acts = s.on_control(event(EventKind.STATE_BACK, "in place"), 3 * MS)
+    assert s.mode == Mode.PERCEIVING and kinds(acts) == ["acknowledge", "event"]
+    assert s.status()["stall_replans"] == 0 and s.status()["replans"] == 0
+    assert "plan" in kinds(s.on_scene(scene(), 4 * MS))
     # Back elsewhere (a restarted simulator): the person acknowledges.
     s = sup()
     to_holding(s)
@@ -443,14 +452,32 @@ def test_a_finger_short_of_its_press_while_a_failed_grip_replans_is_held_not_a_f
     assert s.mode == Mode.PERCEIVING
     short = event(EventKind.TRACKING_ERROR, "joints [6] off their command by up to 0.47 rad")
     acts = s.on_control(short, 5 * MS)
-    assert [(a.kind, a.data) for a in acts] == [("hold", "release_blocked")]
+    assert (acts[0].kind, acts[0].data) == ("hold", "release_blocked")
+    assert acts[1].data["event"] == "held_short" and "0.47" in acts[1].data["detail"]
     assert s.mode == Mode.PERCEIVING  # the replan goes on
     assert "plan" in kinds(s.on_scene(scene(), 6 * MS))
     assert s.on_control(short, 7 * MS)[0].data == "release_blocked" and s.mode == Mode.PLANNING
-    # Before any finger moved, the same error is a fault: something moved a hand at rest.
+    # Once that replan moves the hand, the same error while a later replan waits is a fault.
+    s.on_plan(s.attempt, plan(), 8 * MS)
+    s.on_control(event(EventKind.UNEXPECTED_CONTACT, "contact on thumb"), 9 * MS)
+    assert s.mode in (Mode.PERCEIVING, Mode.PLANNING)
+    s.on_control(short, 10 * MS)
+    assert s.mode == Mode.FAULT
+    # So it is before any finger moved (something moved a hand at rest), and after a grasp
+    # that was stopped with its fingers on the object and asked again.
     s = sup()
     to_planning(s)
     s.on_control(short, 2 * MS)
+    assert s.mode == Mode.FAULT
+    s = sup()
+    data = to_planning(s)
+    s.on_plan(data["attempt"], plan(), 2 * MS)
+    s.on_control(event(EventKind.TARGET_REACHED), 3 * MS)
+    s.on_grip(GripOutput(np.zeros(7), np.zeros(5), (), False, "contact on pinky only"), 4 * MS)
+    s.on_command(command("stop"), 5 * MS)
+    s.on_command(command("grasp", id="g2"), 6 * MS)
+    assert s.mode in (Mode.PERCEIVING, Mode.PLANNING)
+    s.on_control(short, 7 * MS)
     assert s.mode == Mode.FAULT
 
 
