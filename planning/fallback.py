@@ -1,5 +1,6 @@
 """The shape-based fallback grasp: when the per-finger search finds no consistent set of
-contacts in its budget (or a finger's job died), the hand grasps the fitted primitive instead.
+contacts in its budget (or a finger's job died), the hand grasps the fitted primitive instead
+(without one, a free-form mesh: its measured points and their mirror image, `shape_problem`).
 
 The primitive (cylinder, box or sphere, which covers the object's unseen back) becomes the
 whole object: its surface is sampled densely with its analytic outward normals

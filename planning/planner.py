@@ -11,8 +11,9 @@ The flow, each stage timed:
    fingers are planned in the grasp frame and the wrist's path there comes last (step 5).
 2. **Per-finger planning** (`planning.finger_jobs`): one job per finger, each with its own
    deadline, in the pool's spawned workers (or inline without a pool). A finger whose job
-   crashed, hung or raised is re-planned here against the fitted primitive (the shape-based
-   fallback for that finger), and the plan says so.
+   crashed, hung or raised is re-planned here against the fitted primitive, or the
+   mirror-completed points when none fits (the shape-based fallback for that finger), and the
+   plan says so.
 3. **Whole-hand selection**: the thumb's candidates in eq. 17 order, kept only when their
    contact normal opposes the curl fingers' mean contact normal within
    `opposition_max_angle_deg` (a grasp needs its thumb against its fingers), those whose grip
@@ -310,7 +311,7 @@ class GraspPlanner:
             self._stay_blocked(f for f, o in outcomes.items() if o.note == OPEN_BLOCKED)
             for f, why in failed.items():
                 reasons[f] = why
-                notes.append(f"{f}: {why}; planned against the fitted primitive instead")
+                notes.append(f"{f}: {why}; planned against the object's shape instead")
             outcomes.update(self._refill(base_job, problem, failed))
             choice = self._select(outcomes, scenes[0], q0, tol, failed, notes)
             t = mark("selection", t)

@@ -15,14 +15,15 @@ pool can kill and replace exactly one worker:
   jobs late, whose workers were killed in turn (a daemon under test starved its simulator so
   that each approach faulted, and the grasp gave up);
 - a worker that dies mid-job (segfault, `os._exit`) ends its job `crashed`, and is replaced the
-  same way.
+  same way;
+- an exception inside the job ends it `error` with the traceback text; the worker stays.
 
 A replacement runs `respawn_nice` nicer than the pool's owner, for the rest of its life (an
 unprivileged process cannot raise its priority back). Its start (an interpreter, the imports,
 the initializer: about a second of CPU) comes while the hand may be moving, and at the owner's
 priority it took the CPU from the processes that move it: a daemon's simulator ran at half
-speed for that second, so each approach tripped the tracking check;
-- an exception inside the job ends it `error` with the traceback text; the worker stays.
+speed for that second, so each approach tripped the tracking check. So after a crash or a
+hang its finger plans below perception's priority until the daemon restarts.
 
 Every worker uses the `spawn` start method (zenoh and other native libraries break under fork).
 The initializer runs once per worker and its return value (say, a loaded hand model) is the
@@ -31,7 +32,8 @@ job. Jobs are `(fn, args)` with `fn` a picklable module-level function called as
 `fn(state, *args)`.
 
 The pool is driven by its caller: `submit` only queues, and the work of dispatching, reading
-results and enforcing deadlines happens inside `warm_up` and `gather`, which wait on the pipes
+results and enforcing deadlines happens inside `warm_up`, `gather` and `poll` (the same
+without waiting, for an owner that is idle between gathers), which wait on the pipes
 and the process sentinels with `multiprocessing.connection.wait`. There is no background thread,
 so there is nothing to race with and nothing left running after `close`.
 
@@ -313,7 +315,8 @@ class WorkerPool:
         """Wait for the jobs and return their results in the order of `handles`.
 
         Never waits past `overall_deadline_s` from now: a job still queued or running then ends
-        `timeout` (a running one's worker is replaced). Each result is handed out once.
+        `timeout` (a running one's worker is replaced unless it is back within the hang
+        grace). Each result is handed out once.
         """
         self._check_open()
         ids = [h.job_id for h in handles]
@@ -348,6 +351,8 @@ class WorkerPool:
             return
         self._closed = True
         for w in self._workers:
+            if w.hung_at_ns is not None:
+                self._stop_process(w)  # its job was given up on: nothing to wait for
             if not w.stopped:
                 with contextlib.suppress(OSError, ValueError):
                     w.conn.send(None)
@@ -463,8 +468,21 @@ class WorkerPool:
         )
         w.hung_at_ns = self._clock_ns() + self._hang_grace_ns
 
+    def poll(self) -> None:
+        """Do the pool's work without waiting: read what workers sent, replace the dead and
+        the hung (past their grace). For an owner that waits on something else between
+        gathers: a hung worker is otherwise replaced only inside the next gather."""
+        self._check_open()
+        self._pump(self._clock_ns())
+
     def _dispatch(self) -> None:
-        """Hand queued jobs to idle workers, oldest first."""
+        """Hand queued jobs to idle workers, oldest first. A late worker that is back already
+        is read first, so that it takes a job now rather than at the next wait."""
+        for slot, w in enumerate(self._workers):
+            if w.hung_at_ns is not None and w.state is _State.BUSY:
+                with contextlib.suppress(OSError, EOFError):
+                    if w.conn.poll():
+                        self._service(slot)
         for slot, w in enumerate(self._workers):
             if not self._queue:
                 return

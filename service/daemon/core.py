@@ -70,6 +70,8 @@ from service.supervisor import GRIPPING, Action, Mode, PlannerLost, Supervisor
 
 # Sections of the config that SIGHUP applies to a running daemon; the others need a restart.
 LIVE_SECTIONS = ("grip", "api", "supervisor", "planning", "budgets", "daemon")
+# Keys of a live section that only a restart applies: the planning pool's.
+POOL_KEYS = ("pool_workers", "pool_hang_s", "pool_respawn_nice")
 _STAGE_WINDOW = 200  # recent stage latencies kept for telemetry
 
 
@@ -846,6 +848,12 @@ class Daemon:
         ]
         live = [name for name in changed if name in LIVE_SECTIONS]
         static = [name for name in changed if name not in LIVE_SECTIONS]
+        # The planning process's worker pool is built once, at its start.
+        static += [
+            f"planning.{key}"
+            for key in POOL_KEYS
+            if getattr(new.planning, key) != getattr(old.planning, key)
+        ]
         self.settings = dataclasses.replace(old, **{name: getattr(new, name) for name in live})
         self.supervisor.settings = self.settings.supervisor
         self._grip.settings = self.settings.grip

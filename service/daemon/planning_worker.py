@@ -3,8 +3,8 @@
 The planner's own stages (the whole-hand selection, the FCL consistency pass, Ruckig) hold the
 GIL for several milliseconds at a time, so they run here and not in the daemon's process,
 whose control loop must keep a 1 ms period. The finger jobs run in the pool this process owns
-(`planning.pool.WorkerPool`: a dead or hung finger worker is killed and replaced, its finger
-planned by the fallback).
+(`planning.pool.WorkerPool`: a dead finger worker, or one hung past `planning.pool_hang_s`, is
+killed and replaced, its finger planned by the fallback).
 
 To the daemon, over the pipe:
 - ("ready", pid, pool_pids) once the pool is warm;
@@ -28,6 +28,9 @@ from multiprocessing.connection import Connection
 import numpy as np
 
 from config import GraspdSettings
+
+# Between requests the pool is looked after this often (s).
+_IDLE_POLL_S = 0.25
 
 
 def _planner(settings: GraspdSettings, pool):
@@ -75,6 +78,11 @@ def planning_main(conn: Connection, settings: GraspdSettings) -> None:
         conn.send(("ready", os.getpid(), _pids(pool)))
         while True:
             try:
+                # Between plans the pool is looked after too: a worker hung past its grace
+                # is replaced now, not inside the next plan's budget.
+                while not conn.poll(_IDLE_POLL_S):
+                    if pool is not None:
+                        pool.poll()
                 message = conn.recv()
             except (EOFError, OSError):
                 return  # the daemon is gone

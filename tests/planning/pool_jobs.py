@@ -54,6 +54,15 @@ def sleep_then(state: dict[str, Any], seconds: float, value: float) -> float:
     return value
 
 
+def wait_for_file(state: dict[str, Any], path: str, value: float) -> float:
+    """A job that runs until the test creates `path` (60 s at most): late for as long as the
+    test wants, whatever the machine's speed."""
+    deadline = time.monotonic() + 60.0
+    while not os.path.exists(path) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return value
+
+
 def finger_job_crashing(state: Any, job: Any, *clock: Any) -> Any:
     """The index finger's job kills its worker, as a crash in native code would; the other
     fingers plan normally."""

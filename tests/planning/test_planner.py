@@ -11,6 +11,7 @@ worker hang, deadline expiry, bad input."""
 from __future__ import annotations
 
 import dataclasses
+import time
 
 import numpy as np
 import pytest
@@ -346,16 +347,24 @@ def test_a_failed_job_on_a_shapeless_object_falls_back_to_the_completed_points(
     the measured points and their mirror image, as the whole-hand fallback does: a finger's
     failure on a free-form mesh is not a planning error (it was one: a stall during a closing
     left the fingers hiding a cylinder, and the replan died on "no surface for a primitive")."""
-    from planning.finger_jobs import run_finger_job
+    from planning.finger_jobs import FingerJob, FingerOutcome, WorkerState, run_finger_job
 
-    def index_raises(state, job, clock=None):
+    def index_raises(state: WorkerState, job: FingerJob, clock=time.perf_counter) -> FingerOutcome:
         if job.finger == "index":
             raise RuntimeError("a bug in the index finger's job")
         return run_finger_job(state, job, clock)
 
     scene, truth = perceive_shot(settings, objects=("bunny.obj@0.039",))
     assert scene.target.primitive_hand.kind == "none"
-    planner = make_planner(settings, job_fn=index_raises)
+    # Generous budgets (10x): a loaded machine must not make this a planning timeout.
+    budgets = dataclasses.replace(settings.budgets, finger_plan_ms=400.0, hand_plan_ms=800.0)
+    ps = dataclasses.replace(settings.for_planning(), budgets=budgets)
+    planner = GraspPlanner(
+        ps,
+        job_fn=index_raises,
+        leaf_size=settings.perception.bvh_leaf_size,
+        point_radius_m=settings.perception.voxel_size_m / 2,
+    )
     plan = planner.plan(scene, planner.model.neutral())
     assert plan.ok, plan.reason
     assert any("index" in n and "raised" in n for n in plan.notes), plan.notes
@@ -401,5 +410,10 @@ def test_a_hung_worker_costs_only_its_finger_which_falls_back(
     assert plan.fingers["thumb"].source == "fallback"
     assert any("thumb" in n and "timeout" in n for n in plan.notes), plan.notes
     check_against_truth(planner, plan, truth["objects"][0])
-    # The pool still serves after the kill.
-    assert pool.capacity == 2
+    # The hung worker was given up on, not waited for; once past the pool's hang grace (1 s
+    # by default) it is replaced, and the pool serves with two workers again.
+    replaced = pool.stats.replaced
+    time.sleep(1.2)
+    pool.poll()
+    assert pool.stats.replaced == replaced + 1
+    assert len(pool.worker_pids()) == 2

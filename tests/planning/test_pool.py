@@ -31,7 +31,9 @@ def assert_gone(pids: list[int]) -> None:
 def pool() -> Iterator[WorkerPool]:
     """One warmed-up pool of two workers shared by the tests that leave it healthy (spawning
     is the slow part). Each test leaves it with both workers serving."""
-    with WorkerPool(2, pool_jobs.init_state, (3.0,), start_timeout_s=START_TIMEOUT_S) as p:
+    with WorkerPool(
+        2, pool_jobs.init_state, (3.0,), start_timeout_s=START_TIMEOUT_S, hang_grace_s=1.0
+    ) as p:
         p.warm_up()
         yield p
 
@@ -228,9 +230,11 @@ def test_deadlines_are_read_on_the_injected_clock() -> None:
         assert pool.capacity == 1 and pool.stats.replaced == 0
 
 
-def test_a_late_worker_that_comes_back_is_kept_and_a_hung_one_is_replaced() -> None:
+def test_a_late_worker_that_comes_back_is_kept_and_a_hung_one_is_replaced(tmp_path) -> None:
     """A job past its deadline ends `timeout` at once; its worker is replaced only when it is
-    not back within the hang grace. Timed on an injected clock: real time plays no part."""
+    not back within the hang grace. Timed on an injected clock, the late job released by the
+    test: real time plays no part."""
+    release = tmp_path / "release"
     fake_ns = [0]
     with WorkerPool(
         1,
@@ -243,10 +247,11 @@ def test_a_late_worker_that_comes_back_is_kept_and_a_hung_one_is_replaced() -> N
     ) as pool:
         pool.warm_up()
         (pid,) = pool.worker_pids()
-        late = pool.submit(pool_jobs.sleep_then, 0.5, 1.0, deadline_s=5.0)
+        late = pool.submit(pool_jobs.wait_for_file, str(release), 1.0, deadline_s=5.0)
         fake_ns[0] += 6 * 10**9
         (late_result,) = pool.gather([late], 1000.0)
         assert late_result.status == "timeout" and "unless back in 10 s" in late_result.error
+        release.touch()
         # It comes back (its result discarded) and serves the next job: nobody was killed.
         (after,) = pool.gather([pool.submit(pool_jobs.scaled, 2.0, deadline_s=1000.0)], 1000.0)
         assert after.status == "ok" and after.value == 6.0
@@ -258,6 +263,8 @@ def test_a_late_worker_that_comes_back_is_kept_and_a_hung_one_is_replaced() -> N
         assert pool.gather([hung], 1000.0)[0].status == "timeout"
         assert pool.worker_pids() == [pid]  # within its grace
         fake_ns[0] += 11 * 10**9
+        pool.poll()  # an idle owner's look after the pool: no gather needed to replace it
+        assert pool.stats.replaced == 1
         (served,) = pool.gather([pool.submit(pool_jobs.scaled, 1.0, deadline_s=1000.0)], 1000.0)
         assert served.status == "ok" and served.value == 3.0
         assert pool.stats.replaced == 1 and pool.stats.late_back == 1
@@ -284,3 +291,5 @@ def test_a_replacement_worker_runs_nicer_than_the_first_ones() -> None:
         assert os.getpriority(os.PRIO_PROCESS, second) == min(mine + 3, 19)
     with pytest.raises(ValueError, match="respawn_nice"):
         WorkerPool(1, None, start_timeout_s=START_TIMEOUT_S, respawn_nice=20)
+    with pytest.raises(ValueError, match="hang_grace_s"):
+        WorkerPool(1, None, start_timeout_s=START_TIMEOUT_S, hang_grace_s=-1.0)

@@ -257,12 +257,17 @@ def test_sighup_applies_live_settings_and_rejects_a_bad_file(sim_daemon) -> None
     original = config.read_text()
     pid = sim_daemon.proc.pid
     try:
-        config.write_text('[grip.levels_n]\nlight = 2.5\n\n[hand]\nside = "right"\n')
+        config.write_text(
+            '[grip.levels_n]\nlight = 2.5\n\n[hand]\nside = "right"\n\n'
+            "[planning]\npool_hang_s = 2.0\n"
+        )
         n = len(client.events)
         os.kill(pid, signal.SIGHUP)
         event = client.wait_event(lambda e: e["event"] in ("reloaded", "reload_rejected"), 30, n)
         assert event["event"] == "reloaded", event
-        assert event["applied"] == ["grip"] and event["needs_restart"] == ["hand"]
+        # The planning section is live, but its pool is built at the planning process's start.
+        assert sorted(event["applied"]) == ["grip", "planning"], event
+        assert event["needs_restart"] == ["hand", "planning.pool_hang_s"], event
         config.write_text("[grip]\ncontact_threshold_n = -1.0\n")
         n = len(client.events)
         os.kill(pid, signal.SIGHUP)
