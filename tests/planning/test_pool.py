@@ -207,17 +207,23 @@ def test_unpicklable_jobs_fail_in_the_caller(pool: WorkerPool) -> None:
         pool.submit(lambda state: state, deadline_s=1.0)
 
 
-def test_deadlines_are_read_on_the_injected_clock() -> None:
-    """A queued job times out when the injected clock says so, whatever real time has passed."""
-    fake_ns = [0]
-    with WorkerPool(
+def one_worker_on(fake_ns: list[int], scale: float, **kw: float) -> WorkerPool:
+    """A one-worker pool whose deadlines are read on fake_ns[0] (advanced by the test)."""
+    return WorkerPool(
         1,
         pool_jobs.init_state,
-        (1.0,),
+        (scale,),
         start_timeout_s=START_TIMEOUT_S,
         stop_timeout_s=0.3,
         clock_ns=lambda: fake_ns[0],
-    ) as pool:
+        **kw,
+    )
+
+
+def test_deadlines_are_read_on_the_injected_clock() -> None:
+    """A queued job times out when the injected clock says so, whatever real time has passed."""
+    fake_ns = [0]
+    with one_worker_on(fake_ns, 1.0) as pool:
         pool.warm_up()
         busy = pool.submit(pool_jobs.sleep_then, 1.0, 7.0, deadline_s=1000.0)
         queued = pool.submit(pool_jobs.scaled, 1.0, deadline_s=5.0)
@@ -236,15 +242,7 @@ def test_a_late_worker_that_comes_back_is_kept_and_a_hung_one_is_replaced(tmp_pa
     test: real time plays no part."""
     release = tmp_path / "release"
     fake_ns = [0]
-    with WorkerPool(
-        1,
-        pool_jobs.init_state,
-        (3.0,),
-        start_timeout_s=START_TIMEOUT_S,
-        stop_timeout_s=0.3,
-        hang_grace_s=10.0,
-        clock_ns=lambda: fake_ns[0],
-    ) as pool:
+    with one_worker_on(fake_ns, 3.0, hang_grace_s=10.0) as pool:
         pool.warm_up()
         (pid,) = pool.worker_pids()
         late = pool.submit(pool_jobs.wait_for_file, str(release), 1.0, deadline_s=5.0)
