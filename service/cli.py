@@ -151,7 +151,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             from service.bench import daemon_bench
 
             rows_c, latency, notes = daemon_bench.run(
-                settings, args.seconds, args.grasps, args.overrides
+                settings, args.seconds, args.grasps, args.overrides, args.kill_pool_worker
             )
         else:
             rows_c, notes = control_bench.run(settings, args.seconds)
@@ -396,6 +396,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--grasps", type=int, default=20, help="control --daemon: at least this many grasps"
+    )
+    p.add_argument(
+        "--kill-pool-worker",
+        action="store_true",
+        help="control --daemon: SIGKILL a planning pool worker before each grasp",
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print JSON")

@@ -12,10 +12,18 @@ with it, all on this machine's cores), then:
   plan (validation, the supervisor, the scene hand-off, planning in the planning process, the
   plan's return, the loop's pick-up, up to one 100 Hz hand period). Perception is already
   running: the grasp uses the latest scene.
+
+With `kill_pool_worker`, each grasp cycle first SIGKILLs the planning pool's first worker (the
+CI failure of test_a_dead_pool_worker_costs_nothing_the_grasp_can_see, repeated): the notes
+count the grasps whose approach a tracking error halted, those a stall of the hand's state
+interrupted, and those that gave up.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
+import signal
 import time
 from collections.abc import Sequence
 
@@ -35,9 +43,15 @@ def _summary(status: dict) -> TimingSummary:
     return TimingSummary(t["ticks"], t["p50_us"], t["p99_us"], t["max_us"], t["overruns"])
 
 
-def _grasp_cycle(client, k: int) -> tuple[float | None, str]:
+def _grasp_cycle(client, k: int, kill_pool_worker: bool) -> tuple[float | None, str, set[str]]:
+    """One grasp, hold, release and scene reset: the grasp's latency, how it ended, and which
+    of "tracking_error" / "stale_state" it met."""
     cid = f"bench-{k}"
     n = len(client.events)
+    if kill_pool_worker:
+        # The status may name a worker the pool replaced a moment ago.
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(client.command("status")["processes"]["planner_pool"][0], signal.SIGKILL)
     client.grasp(id=cid)
     end = client.wait_event(
         lambda e: e.get("id") == cid and e["event"] in ("holding", "gave_up", "out_of_reach"),
@@ -45,16 +59,27 @@ def _grasp_cycle(client, k: int) -> tuple[float | None, str]:
         n,
     )
     first = [e for e in client.events[n:] if e.get("id") == cid and e["event"] == "first_command"]
+    met = {
+        kind
+        for e in client.events[n:]
+        if e["event"] == "control"
+        for kind in ("tracking_error", "stale_state")
+        if e.get("kind") == kind
+    }
     rid = f"bench-release-{k}"
     m = len(client.events)
     client.command("release", id=rid)
     client.wait_event(lambda e: e.get("id") == rid and e["event"] == "released", _GRASP_S, m)
     client.reset_scene()
-    return (first[0]["latency_ms"] if first else None), end["event"]
+    return (first[0]["latency_ms"] if first else None), end["event"], met
 
 
 def run(
-    settings: GraspdSettings, seconds: float, grasps: int, overrides: Sequence[str] = ()
+    settings: GraspdSettings,
+    seconds: float,
+    grasps: int,
+    overrides: Sequence[str] = (),
+    kill_pool_worker: bool = False,
 ) -> tuple[list[tuple[str, TimingSummary]], list[Summary], list[str]]:
     from service.daemon.client import (
         DaemonClient,
@@ -80,13 +105,16 @@ def run(
         idle = TimingSummary(idle.ticks, idle.p50_us, idle.p99_us, idle.max_us, idle.overruns - o0)
         latencies: list[float] = []
         outcomes: dict[str, int] = {}
+        met: dict[str, int] = {"tracking_error": 0, "stale_state": 0}
         o1 = idle_status["control"]["timing"]["overruns"]
         t_end = time.monotonic() + phase_s
         k = 0
         loaded = None
         while k < grasps or time.monotonic() < t_end:
-            latency, outcome = _grasp_cycle(client, k)
+            latency, outcome, seen = _grasp_cycle(client, k, kill_pool_worker)
             outcomes[outcome] = outcomes.get(outcome, 0) + 1
+            for kind in seen:
+                met[kind] += 1
             if latency is not None:
                 latencies.append(latency)
             k += 1
@@ -108,8 +136,13 @@ def run(
         )
         telemetry = client.telemetry[-1] if client.telemetry else {}
         stages = telemetry.get("stages", {})
+        killed = ", a pool worker killed before each" if kill_pool_worker else ""
         notes.append(
-            f"{k} grasp cycles: {outcomes}; perception {stages.get('perception_ms', {})} ms, "
+            f"{k} grasp cycles{killed}: {outcomes}; grasps that met a tracking error "
+            f"{met['tracking_error']}, a stall of the hand's state {met['stale_state']}"
+        )
+        notes.append(
+            f"perception {stages.get('perception_ms', {})} ms, "
             f"planning {stages.get('plan_ms', {})} ms (the daemon's telemetry)"
         )
         notes.append(

@@ -10,7 +10,7 @@ To the daemon, over the pipe:
 - ("ready", pid, pool_pids) once the pool is warm;
 - ("plan", attempt, result_bytes, info) per request: the pickled `GraspPlan` / `PlanFailure`;
 - ("plan_error", attempt, text) when the request itself was unusable;
-- ("pids", pid, pool_pids) on request.
+- ("pids", pid, pool_pids) on request, and whenever the pool replaced a worker between plans.
 From the daemon: ("plan", attempt, scene_bytes, q_start, wrist, relaxation, seed),
 ("settings", GraspdSettings) (rebuild the planner with new live settings), ("pids",),
 ("stop",). EOF on the pipe also stops it.
@@ -75,14 +75,19 @@ def planning_main(conn: Connection, settings: GraspdSettings) -> None:
     pool = _pool(settings)
     try:
         planner = _planner(settings, pool)
-        conn.send(("ready", os.getpid(), _pids(pool)))
+        pids = _pids(pool)
+        conn.send(("ready", os.getpid(), pids))
         while True:
             try:
                 # Between plans the pool is looked after too: a worker hung past its grace
-                # is replaced now, not inside the next plan's budget.
+                # (or dead) is replaced now, not inside the next plan's budget, and the
+                # daemon's status hears of its new pid.
                 while not conn.poll(_IDLE_POLL_S):
                     if pool is not None:
                         pool.poll()
+                        if _pids(pool) != pids:
+                            pids = _pids(pool)
+                            conn.send(("pids", os.getpid(), pids))
                 message = conn.recv()
             except (EOFError, OSError):
                 return  # the daemon is gone
@@ -108,7 +113,8 @@ def planning_main(conn: Connection, settings: GraspdSettings) -> None:
                     text = "".join(traceback.format_exception_only(type(exc), exc)).strip()
                     conn.send(("plan_error", attempt, f"the planner failed: {text}"))
                     continue
-                info = {"process_ms": (time.perf_counter() - t0) * 1e3, "pool": _pids(pool)}
+                pids = _pids(pool)
+                info = {"process_ms": (time.perf_counter() - t0) * 1e3, "pool": pids}
                 conn.send(("plan", attempt, pickle.dumps(result, pickle.HIGHEST_PROTOCOL), info))
     finally:
         if pool is not None:
