@@ -206,10 +206,12 @@ def test_killing_the_simulator_is_a_fault_that_holds_and_waits_for_stop(daemon) 
     back = _event(c, n_ev, lambda e: e["event"] == "control" and e["kind"] == "state_back")
     assert back["detail"].startswith("rebased")  # the new world's hand is not where it was
     time.sleep(0.5)  # the states published up to then have arrived
-    # Until the new simulator's hand appeared, the daemon kept commanding the grip.
-    upto = next(
-        k for k, s in enumerate(c.states[n_st:], start=n_st) if s["stamp_ns"] >= back["stamp_ns"]
-    )
+    # Until the new simulator's hand appeared, the daemon kept commanding the grip. The cut is
+    # 200 ms before the event's stamp: the loop rebases on its own thread and the event is
+    # stamped when asyncio takes it up, so a state published in between (a make test run
+    # caught one) already carries the new hand's targets under an earlier stamp.
+    cut_ns = back["stamp_ns"] - 200_000_000
+    upto = next(k for k, s in enumerate(c.states[n_st:], start=n_st) if s["stamp_ns"] >= cut_ns)
     t = _targets_since(c, n_st)[: upto - n_st]
     # The grip was still pressing in when the simulator died: the hold brakes that motion
     # (returning to where the fault found it, never more open) and then keeps the targets.
