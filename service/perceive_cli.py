@@ -55,6 +55,23 @@ def hand_model(settings: GraspdSettings):
     return _cached_model(settings.hand.urdf, settings.hand.side)
 
 
+def finger_pool(settings: GraspdSettings, start_timeout_s: float):
+    """The planner's pool of finger workers as configured (`planning.pool_*`), spawned and not
+    yet warm: the caller waits with `warm_up()` and closes it."""
+    from planning.finger_jobs import warm_worker
+    from planning.pool import WorkerPool
+
+    p = settings.planning
+    return WorkerPool(
+        p.pool_workers,
+        warm_worker,
+        (settings.hand.urdf, settings.hand.side, settings.workspace.nominal_grasp_centre_m),
+        start_timeout_s=start_timeout_s,
+        hang_grace_s=p.pool_hang_s,
+        respawn_nice=p.pool_respawn_nice,
+    )
+
+
 def recorded_joints(model, positions: dict[str, float] | None) -> np.ndarray:
     """The 7 actuated joints of a frame's recorded hand state (names missing: their open
     limit), clamped to the limits; the open hand when nothing was recorded."""

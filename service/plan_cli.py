@@ -100,11 +100,10 @@ def plan_json(result) -> dict[str, object]:
 def run(args: argparse.Namespace, settings: GraspdSettings) -> int:
     from drivers.frame_dir import FrameDirError, read_frame_dir
     from perception.pipeline import perceive
-    from planning.finger_jobs import warm_worker
     from planning.grasp_types import PlanRequest
     from planning.planner import GraspPlanner
-    from planning.pool import PoolStartError, WorkerPool
-    from service.perceive_cli import hand_model, hand_shape_for, recorded_joints
+    from planning.pool import PoolStartError
+    from service.perceive_cli import finger_pool, hand_model, hand_shape_for, recorded_joints
 
     try:
         record = read_frame_dir(args.dir)
@@ -124,20 +123,7 @@ def run(args: argparse.Namespace, settings: GraspdSettings) -> int:
         pool = None
         if args.pool:
             try:
-                pool = stack.enter_context(
-                    WorkerPool(
-                        ps.params.pool_workers,
-                        warm_worker,
-                        (
-                            settings.hand.urdf,
-                            settings.hand.side,
-                            settings.workspace.nominal_grasp_centre_m,
-                        ),
-                        start_timeout_s=60.0,
-                        hang_grace_s=ps.params.pool_hang_s,
-                        respawn_nice=ps.params.pool_respawn_nice,
-                    )
-                )
+                pool = stack.enter_context(finger_pool(settings, start_timeout_s=60.0))
                 pool.warm_up()
             except PoolStartError as exc:
                 print(f"graspd plan: the planning pool did not start: {exc}", file=sys.stderr)

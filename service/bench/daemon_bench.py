@@ -59,13 +59,8 @@ def _grasp_cycle(client, k: int, kill_pool_worker: bool) -> tuple[float | None, 
         n,
     )
     first = [e for e in client.events[n:] if e.get("id") == cid and e["event"] == "first_command"]
-    met = {
-        kind
-        for e in client.events[n:]
-        if e["event"] == "control"
-        for kind in ("tracking_error", "stale_state")
-        if e.get("kind") == kind
-    }
+    met = {e.get("kind") for e in client.events[n:] if e["event"] == "control"}
+    met &= {"tracking_error", "stale_state"}
     rid = f"bench-release-{k}"
     m = len(client.events)
     client.command("release", id=rid)

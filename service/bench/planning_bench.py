@@ -90,10 +90,9 @@ def run(
     settings: GraspdSettings, reps: int, offsets: int, seed: int
 ) -> tuple[list[Summary], list[str]]:
     from planning import ik
-    from planning.finger_jobs import warm_worker
     from planning.grasp_types import PlanRequest
     from planning.planner import GraspPlanner
-    from planning.pool import WorkerPool
+    from service.perceive_cli import finger_pool
 
     scenes = build_scenes(settings, offsets, seed)
     ps = settings.for_planning()
@@ -108,15 +107,7 @@ def run(
     def add(name: str, ms: float) -> None:
         samples.setdefault(name, []).append(ms / 1e3)
 
-    init = (settings.hand.urdf, settings.hand.side, settings.workspace.nominal_grasp_centre_m)
-    with WorkerPool(
-        ps.params.pool_workers,
-        warm_worker,
-        init,
-        start_timeout_s=120.0,
-        hang_grace_s=ps.params.pool_hang_s,
-        respawn_nice=ps.params.pool_respawn_nice,
-    ) as pool:
+    with finger_pool(settings, start_timeout_s=120.0) as pool:
         pool.warm_up()
         pooled = GraspPlanner(ps, pool=pool, **kw)
         inline = GraspPlanner(ps, model=pooled.model, **kw)

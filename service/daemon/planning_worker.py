@@ -47,20 +47,11 @@ def _planner(settings: GraspdSettings, pool):
 
 
 def _pool(settings: GraspdSettings):
-    from planning.finger_jobs import warm_worker
-    from planning.pool import WorkerPool
+    from service.perceive_cli import finger_pool
 
-    n = settings.planning.pool_workers
-    if n < 1:
+    if settings.planning.pool_workers < 1:
         return None
-    pool = WorkerPool(
-        n,
-        warm_worker,
-        (settings.hand.urdf, settings.hand.side, settings.workspace.nominal_grasp_centre_m),
-        start_timeout_s=settings.daemon.start_timeout_s,
-        hang_grace_s=settings.planning.pool_hang_s,
-        respawn_nice=settings.planning.pool_respawn_nice,
-    )
+    pool = finger_pool(settings, settings.daemon.start_timeout_s)
     pool.warm_up()
     return pool
 
