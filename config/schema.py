@@ -212,6 +212,7 @@ class GraspSelection:
     min_curl_contacts: int = field(metadata=bounds(ge=1, le=4))
     opposition_max_angle_deg: float = field(metadata=bounds(ge=0.0, le=90.0))
     hang_tolerance_m: float = field(metadata=bounds(ge=0.0, le=0.1))
+    thumb_press_max_cos: float = field(metadata=bounds(ge=-1.0, le=1.0))
     touch_tolerance_m: float = field(metadata=bounds(gt=0.0, le=0.02))
     unseen_depth_m: float = field(metadata=bounds(ge=0.0, le=0.3))
     thumb_roll_steps: int = field(metadata=bounds(ge=1, le=100))

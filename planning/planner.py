@@ -17,7 +17,10 @@ The flow, each stage timed:
 3. **Whole-hand selection**: the thumb's candidates in eq. 17 order, kept only when their
    contact normal opposes the curl fingers' mean contact normal within
    `opposition_max_angle_deg` (a grasp needs its thumb against its fingers), those whose grip
-   hangs the object first (`hanging_first`: its centre not above the grip's); then the
+   hangs the object first (`hanging_first`: its centre not above the grip's), and before
+   both the thumbs that do not press the object down onto its support (`pressing_last`, by
+   which the thumb's job already ranked them for its paths);
+   then the
    inter-finger separation heuristic (contacts at least `finger_separation_m` apart) and a
    consistency pass with FCL on the whole hand (self-collision; no link in anything but the
    touching fingers on the target, and, the wrist fixed, the palm and the open fingers that
@@ -65,6 +68,7 @@ from planning.finger_jobs import (
     FingerOutcome,
     JobParams,
     path_for,
+    pressing_last,
     run_finger_job,
     worker_state,
 )
@@ -276,6 +280,7 @@ class GraspPlanner:
             # curves away from the finger over its last centimetre.
             rim_depth_m=s.params.grasp.rim_depth_m if _rounded_top(problem) else 0.0,
             rim_radius_m=s.params.grasp.rim_radius_m,
+            thumb_press_max_cos=s.params.grasp.thumb_press_max_cos,
         )
         base_job = FingerJob(
             THUMB, problem, q0, params, s.budgets.finger_plan_ms * scale / 1e3, request.seed
@@ -550,6 +555,11 @@ class GraspPlanner:
                 _centre_estimate(problem),
                 np.asarray(problem.plane.normal, dtype=np.float64),
                 self.settings.params.grasp.hang_tolerance_m,
+            )
+            opposed = pressing_last(  # the job ranked them so; hanging_first re-sorted them
+                opposed,
+                np.asarray(problem.plane.normal, dtype=np.float64),
+                self.settings.params.grasp.thumb_press_max_cos,
             )
 
         def check(c: Mapping[str, Candidate | None]) -> tuple[str | None, _Choice | None]:

@@ -12,7 +12,7 @@ import pytest
 
 from config import load_settings
 from config.o7 import ACTUATED_JOINTS
-from service.eval.trial import TrialSpec, run_trial
+from service.eval.trial import TrialSpec, build_trial_world, run_trial
 
 SETTINGS = load_settings(env={})
 LIFT = SETTINGS.eval.lift_m
@@ -92,6 +92,35 @@ def test_seeded_trials_of_each_kind_succeed(spec: TrialSpec, standing_z: float) 
         assert result.plan["wrist"] == "planned"
     # Scored on the frame the executed plan used, however long the grasp took after it.
     assert result.segmentation is not None and result.segmentation["iou"] > 0.9
+
+
+def test_the_small_sphere_is_squeezed_across_not_pressed_onto_the_table() -> None:
+    """The extended set's small sphere (6 cm), noise on. Its thumb planned high on the sphere
+    (0.42-0.52 of the radius above the centre) pressed it onto the table, and the lift left it
+    there (4 of 10 in the committed run); the thumbs that squeeze across go first now
+    (`pressing_last`). Truth: the sphere's centre and radius from the simulator."""
+    spec = TrialSpec(
+        "sphere_small.urdf",
+        "front",
+        seed=1,
+        offset_range_m=0.01,
+        yaw_range_deg=180.0,
+        noise="realsense",
+        shake=False,
+    )
+    result, _ = run_trial(SETTINGS, spec)
+    _assert_held(result, 0.03)
+    world, placed, _ = build_trial_world(SETTINGS, spec)
+    try:
+        centre_world = world.object_pose(placed[0])[:3, 3]
+        hand_T_world = np.linalg.inv(world.wrist_pose())
+        centre = hand_T_world[:3, :3] @ centre_world + hand_T_world[:3, 3]
+        up = hand_T_world[:3, :3] @ np.array([0.0, 0.0, 1.0])
+    finally:
+        world.close()
+    d = np.asarray(result.plan["contacts_hand"]["thumb"]) - centre
+    assert np.linalg.norm(d) == pytest.approx(0.03, abs=0.005)  # on the sphere
+    assert float(d @ up) / np.linalg.norm(d) < 0.35, "the thumb's contact lies high on the sphere"
 
 
 def test_an_object_let_go_during_the_hold_is_judged_dropped() -> None:
