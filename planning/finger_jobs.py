@@ -487,8 +487,9 @@ def _thumb(
 
 
 def pressing_last(thumbs: list[Candidate], up: np.ndarray, max_cos: float) -> list[Candidate]:
-    """The thumb's candidates, those whose contact's outward normal points up (along `up`,
-    the support's normal) by more than `max_cos` last (each group in its given order).
+    """The thumb's candidates, those whose contact normal (outward, as far as perception
+    oriented it: toward the camera) points up (along `up`, the support's normal) by more
+    than `max_cos` last (each group in its given order).
 
     The thumb closes from above, so on an object no taller than the hand's lower fingers its
     best-scored contacts lie high on the object, where it pushes the object down onto the
@@ -500,10 +501,7 @@ def pressing_last(thumbs: list[Candidate], up: np.ndarray, max_cos: float) -> li
     up = up / max(float(np.linalg.norm(up)), 1e-12)
 
     def presses(th: Candidate) -> bool:
-        n = th.stop.normal_hand
-        if n is None:
-            return False
-        n = np.asarray(n, dtype=np.float64)
+        n = np.asarray(th.stop.normal_hand, dtype=np.float64)
         return float(n @ up) > max_cos * max(float(np.linalg.norm(n)), 1e-12)
 
     return sorted(thumbs, key=presses)  # stable: False (does not press) first

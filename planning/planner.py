@@ -18,9 +18,8 @@ The flow, each stage timed:
    contact normal opposes the curl fingers' mean contact normal within
    `opposition_max_angle_deg` (a grasp needs its thumb against its fingers), those whose grip
    hangs the object first (`hanging_first`: its centre not above the grip's), and before
-   both the thumbs that do not press the object down onto its support (`pressing_last`, by
-   which the thumb's job already ranked them for its paths);
-   then the
+   both those that do not press the object down onto its support (`pressing_last`; the
+   thumb's job ranked its candidates so too, so that its paths went to them); then the
    inter-finger separation heuristic (contacts at least `finger_separation_m` apart) and a
    consistency pass with FCL on the whole hand (self-collision; no link in anything but the
    touching fingers on the target, and, the wrist fixed, the palm and the open fingers that
@@ -643,7 +642,7 @@ class GraspPlanner:
             return self._check(c, sources, fb.kind, scene, q0, tol, separation=False)
 
         # The thumb's touches in order of opposition, as the selection tries its candidates
-        # in score order; a thumb path still to plan is planned on the fallback's surface.
+        # in its own order; a thumb path still to plan is planned on the fallback's surface.
         curl = {f: fb.chosen.get(f) for f in CURL_FINGERS}
         job = dataclasses.replace(base_job, finger=THUMB, problem=fb.surface)
         return self._first_consistent(
@@ -968,7 +967,7 @@ def hanging_first(
         mid = 0.5 * np.asarray(th.stop.contact_hand, dtype=np.float64) + mid_ref
         return float((mid - np.asarray(centre, dtype=np.float64)) @ up) < -tolerance_m
 
-    return sorted(thumbs, key=tips)  # stable: False (hangs) first, eq. 17 order kept
+    return sorted(thumbs, key=tips)  # stable: False (hangs) first, the given order kept
 
 
 def _rounded_top(problem: GraspProblem) -> bool:

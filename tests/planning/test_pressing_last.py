@@ -23,8 +23,7 @@ UP = np.array([0.0, 0.0, 1.0])
 
 def thumb(name: str, normal) -> SimpleNamespace:
     # pressing_last reads only the candidate's contact normal.
-    n = None if normal is None else np.asarray(normal, dtype=float)
-    return SimpleNamespace(name=name, stop=SimpleNamespace(normal_hand=n))
+    return SimpleNamespace(name=name, stop=SimpleNamespace(normal_hand=np.asarray(normal)))
 
 
 def names(cands) -> list[str]:
@@ -53,11 +52,6 @@ def test_thumbs_high_on_a_sphere_go_after_those_at_and_below_its_equator() -> No
     # 1 keeps eq. 17's order; upside down, the contacts below the equator press.
     assert names(pressing_last(cands, UP, 1.0)) == names(cands)
     assert names(pressing_last(cands, -UP, 0.3)) == ["60", "20", "0", "15", "-30"]
-
-
-def test_a_candidate_without_a_normal_is_not_taken_for_a_pressing_one() -> None:
-    cands = [on_sphere("45", 45.0), thumb("none", None)]
-    assert names(pressing_last(cands, UP, 0.3)) == ["none", "45"]
 
 
 unit = st.tuples(*[st.floats(-1, 1)] * 3).filter(lambda v: np.linalg.norm(v) > 0.1).map(np.array)
