@@ -201,10 +201,7 @@ def fallback_grasp(
         )
         thumbs: tuple[Candidate, ...] = () if chosen[THUMB] is None else (chosen[THUMB],)
     else:
-        # Its own order (`most_opposed`) decides here, so its paths go by eq. 17 as before.
-        params = dataclasses.replace(base_job.params, thumb_press_max_cos=1.0)
-        job = dataclasses.replace(base_job, finger=THUMB, problem=prim, params=params)
-        out = run_finger_job(state, job)
+        out = run_finger_job(state, dataclasses.replace(base_job, finger=THUMB, problem=prim))
         thumbs = tuple(most_opposed(list(out.candidates), contacts, opposition_cos))
         chosen[THUMB] = thumbs[0] if thumbs else None
         if not out.candidates:

@@ -75,9 +75,6 @@ class JobParams:
     # the top edge, and is no candidate (`planning.rim`); 0: every touch is.
     rim_depth_m: float = 0.0
     rim_radius_m: float = 0.0
-    # Thumb candidates whose contact normal points up (the support's normal) by more than
-    # this go last (`pressing_last`); 1 keeps eq. 17's order.
-    thumb_press_max_cos: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -452,10 +449,6 @@ def _thumb(
         _preshape(model, s.q_act, THUMB_CLOSING_JOINT, prm.preshape_backoff_rad) for s in touching
     ]
     ranked = _score(job, touching, q_pre)
-    if job.problem.plane is not None:
-        # Before the paths: the selection takes the thumbs that squeeze across first, so
-        # those are the ones worth a path in this job's budget.
-        ranked = pressing_last(ranked, job.problem.plane.normal, prm.thumb_press_max_cos)
     # Paths for the best `max_candidates` while time lasts (each costs an edge check of some
     # 70 states, or a search); the rest come back without one (path None), for the selection
     # to complete should it need to go that far down (`path_for`).
@@ -484,27 +477,6 @@ def _thumb(
         out.append(dataclasses.replace(cand, path=readonly(path)))
     note = "" if with_path else "; ".join(dict.fromkeys(notes)) or "no time for a thumb path"
     return out, late, note
-
-
-def pressing_last(thumbs: list[Candidate], up: np.ndarray, max_cos: float) -> list[Candidate]:
-    """The thumb's candidates, those whose contact normal (outward, as far as perception
-    oriented it: toward the camera) points up (along `up`, the support's normal) by more
-    than `max_cos` last (each group in its given order).
-
-    The thumb closes from above, so on an object no taller than the hand's lower fingers its
-    best-scored contacts lie high on the object, where it pushes the object down onto the
-    table. The table takes that push until the hand lifts; then only friction holds against
-    it, and the thumb rides up over the object and lets it go (traced on the small sphere:
-    a thumb planned 0.52 up sat 0.82 up when the lift began, the sphere never rose). A lower
-    thumb contact, where one is free, squeezes across instead. `max_cos` 1 keeps the order."""
-    up = np.asarray(up, dtype=np.float64)
-    up = up / max(float(np.linalg.norm(up)), 1e-12)
-
-    def presses(th: Candidate) -> bool:
-        n = np.asarray(th.stop.normal_hand, dtype=np.float64)
-        return float(n @ up) > max_cos * max(float(np.linalg.norm(n)), 1e-12)
-
-    return sorted(thumbs, key=presses)  # stable: False (does not press) first
 
 
 def path_for(

@@ -18,8 +18,7 @@ The flow, each stage timed:
    contact normal opposes the curl fingers' mean contact normal within
    `opposition_max_angle_deg` (a grasp needs its thumb against its fingers), those whose grip
    hangs the object first (`hanging_first`: its centre not above the grip's), and before
-   both those that do not press the object down onto its support (`pressing_last`; the
-   thumb's job ranked its candidates so too, so that its paths went to them); then the
+   both those that do not press the object down onto its support (`pressing_last`); then the
    inter-finger separation heuristic (contacts at least `finger_separation_m` apart) and a
    consistency pass with FCL on the whole hand (self-collision; no link in anything but the
    touching fingers on the target, and, the wrist fixed, the palm and the open fingers that
@@ -67,7 +66,6 @@ from planning.finger_jobs import (
     FingerOutcome,
     JobParams,
     path_for,
-    pressing_last,
     run_finger_job,
     worker_state,
 )
@@ -279,7 +277,6 @@ class GraspPlanner:
             # curves away from the finger over its last centimetre.
             rim_depth_m=s.params.grasp.rim_depth_m if _rounded_top(problem) else 0.0,
             rim_radius_m=s.params.grasp.rim_radius_m,
-            thumb_press_max_cos=s.params.grasp.thumb_press_max_cos,
         )
         base_job = FingerJob(
             THUMB, problem, q0, params, s.budgets.finger_plan_ms * scale / 1e3, request.seed
@@ -555,7 +552,7 @@ class GraspPlanner:
                 np.asarray(problem.plane.normal, dtype=np.float64),
                 self.settings.params.grasp.hang_tolerance_m,
             )
-            opposed = pressing_last(  # the job ranked them so; hanging_first re-sorted them
+            opposed = pressing_last(
                 opposed,
                 np.asarray(problem.plane.normal, dtype=np.float64),
                 self.settings.params.grasp.thumb_press_max_cos,
@@ -968,6 +965,27 @@ def hanging_first(
         return float((mid - np.asarray(centre, dtype=np.float64)) @ up) < -tolerance_m
 
     return sorted(thumbs, key=tips)  # stable: False (hangs) first, the given order kept
+
+
+def pressing_last(thumbs: list[Candidate], up: np.ndarray, max_cos: float) -> list[Candidate]:
+    """The thumb's candidates, those whose contact normal (outward, as far as perception
+    oriented it: toward the camera) points up (along `up`, the support's normal) by more
+    than `max_cos` last (each group in its given order).
+
+    The thumb closes from above, so on an object no taller than the hand's lower fingers its
+    best-scored contacts lie high on the object, where it pushes the object down onto the
+    table. The table takes that push until the hand lifts; then only friction holds against
+    it, and the thumb rides up over the object and lets it go (traced on the small sphere:
+    a thumb planned 0.52 up sat 0.82 up when the lift began, the sphere never rose). A lower
+    thumb contact, where one is free, squeezes across instead. `max_cos` 1 keeps the order."""
+    up = np.asarray(up, dtype=np.float64)
+    up = up / max(float(np.linalg.norm(up)), 1e-12)
+
+    def presses(th: Candidate) -> bool:
+        n = np.asarray(th.stop.normal_hand, dtype=np.float64)
+        return float(n @ up) > max_cos * max(float(np.linalg.norm(n)), 1e-12)
+
+    return sorted(thumbs, key=presses)  # stable: False (does not press) first
 
 
 def _rounded_top(problem: GraspProblem) -> bool:

@@ -1,5 +1,6 @@
-"""The preference for thumbs that squeeze across the object rather than press it down onto
-its support (`pressing_last`), and the thumb job's ranking by it.
+"""The selection's preference for thumbs that squeeze across the object rather than press it
+down onto its support (`pressing_last`). The selection's use of it is checked end to end by
+`tests/service/test_eval_trial.py::test_the_small_sphere_is_squeezed_across_not_pressed_onto_the_table`.
 
 Truth: contacts on a sphere, whose outward normal at a point is its direction from the centre,
 so a contact at elevation e (above the equator) points up by sin(e); and two properties for
@@ -16,21 +17,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from config import load_settings, urdf_path
-from perception.bvh import BVH
-from perception.types import Plane, Primitive
-from planning.fallback import primitive_surface
-from planning.finger_jobs import (
-    THUMB,
-    FingerJob,
-    JobParams,
-    pressing_last,
-    run_finger_job,
-    worker_state,
-)
-from planning.grasp_problem import GraspProblem
-from planning.grasp_types import readonly
-from planning.hand_model import HandModel
+from planning.planner import pressing_last
 
 UP = np.array([0.0, 0.0, 1.0])
 
@@ -107,65 +94,3 @@ def test_the_order_is_a_stable_partition_independent_of_the_frame_and_tilting_do
     if cands[i].name in squeezing:
         k = names(pressing_last(tilted, up, max_cos)).index(cands[i].name)
         assert k < len(squeezing), "a contact tilted down went to the pressing group"
-
-
-def test_the_thumb_job_ranks_a_small_sphere_s_contacts_that_squeeze_across_first() -> None:
-    """The extended set's small sphere (r = 3 cm) where it stands in the handshake pose, on a
-    table 6 cm below the hand's origin (hand -y is up). The job finds the same candidates with
-    the rule on or off; on, those whose contact normal points up by more than 0.3 come after
-    the others, each group in the order of the job without the rule (eq. 17's), and the
-    thumb's paths go to the first. The normals are the sphere's own (checked here against
-    the contact's direction from the centre)."""
-    settings = load_settings(env={})
-    model = HandModel.from_urdf(urdf_path("left"))
-    state = worker_state(model)
-    centre, r = np.array([0.056, 0.03, 0.137]), 0.03
-    up = np.array([0.0, -1.0, 0.0])
-    prim = Primitive("sphere", centre, np.eye(3), {"radius_m": r}, 0.0)
-    points, normals = primitive_surface(prim, 0.004)
-    keep = (points - centre) @ up > -r + 0.002  # not into the table
-    points, normals = points[keep], normals[keep]
-
-    def job(max_cos: float, key: str) -> FingerJob:
-        problem = GraspProblem(
-            key=key,
-            points=readonly(points),
-            normals=readonly(normals),
-            bvh=BVH.build(points, 16),
-            primitive=prim,
-            obstacles=(),
-            plane=Plane(up, 0.06, 1000),
-            camera_origin=readonly(centre + np.array([0.3, 0.0, 0.0])),
-            grasp_T_hand=readonly(np.eye(4)),
-            leaf_size=16,
-            point_radius_m=0.0015,
-        )
-        params = JobParams(
-            touch_tolerance_m=0.003,
-            clearance_margin_m=settings.planning.clearance_margin_m,
-            weights=settings.planning.scoring,
-            rrt=settings.planning.rrt,
-            preshape_backoff_rad=0.35,
-            thumb_roll_steps=6,
-            thumb_pitch_steps=3,
-            max_candidates=2,
-            thumb_press_max_cos=max_cos,
-        )
-        return FingerJob(THUMB, problem, model.neutral(), params, budget_s=5.0)
-
-    def key(c) -> tuple:
-        return tuple(np.round(c.q_grasp, 6))
-
-    off = run_finger_job(state, job(1.0, "sphere-off")).candidates
-    on = run_finger_job(state, job(0.3, "sphere-on")).candidates
-    assert sorted(map(key, on)) == sorted(map(key, off))
-    for c in off:
-        radial = (c.stop.contact_hand - centre) / np.linalg.norm(c.stop.contact_hand - centre)
-        assert float(radial @ c.stop.normal_hand) > 0.95  # outward, the sphere's
-    pressing = [float(c.stop.normal_hand @ up) > 0.3 for c in off]
-    # Eq. 17 alone puts a contact high on the sphere first (0.53 up: as the trial planned).
-    assert pressing[0] and not all(pressing), "the scene must test the rule"
-    low = [key(c) for c, p in zip(off, pressing, strict=True) if not p]
-    high = [key(c) for c, p in zip(off, pressing, strict=True) if p]
-    assert [key(c) for c in on] == low + high
-    assert on[0].path is not None  # planned in the job's budget, for the selection
