@@ -329,13 +329,24 @@ def test_a_crashed_worker_falls_back_for_its_finger(
     settings: GraspdSettings, pool: WorkerPool
 ) -> None:
     scene, truth = perceive_shot(settings)
-    planner = make_planner(settings, pool=pool, job_fn=pool_jobs.finger_job_crashing)
+    # Generous budgets (10x): on a loaded machine (a fresh-clone CI run) a late job of another
+    # finger fell back too, which is the planner working, not what this test is about.
+    budgets = dataclasses.replace(settings.budgets, finger_plan_ms=400.0, hand_plan_ms=800.0)
+    ps = dataclasses.replace(settings.for_planning(), budgets=budgets)
+    planner = GraspPlanner(
+        ps,
+        pool=pool,
+        job_fn=pool_jobs.finger_job_crashing,
+        leaf_size=settings.perception.bvh_leaf_size,
+        point_radius_m=settings.perception.voxel_size_m / 2,
+    )
     before = pool.stats.replaced
     plan = planner.plan(scene, planner.model.neutral())
     assert plan.ok, plan.reason
     assert plan.fingers["index"].source == "fallback"
     assert any("index" in n and "crashed" in n for n in plan.notes), plan.notes
-    assert all(plan.fingers[f].source == "sweep" for f in ("thumb", "middle", "ring"))
+    sources = {f: plan.fingers[f].source for f in ("thumb", "middle", "ring")}
+    assert set(sources.values()) == {"sweep"}, (sources, plan.notes)
     assert pool.stats.replaced == before + 1  # the dead worker was replaced
     check_against_truth(planner, plan, truth["objects"][0])
 

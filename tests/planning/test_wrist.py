@@ -168,10 +168,10 @@ def test_translating_the_hand_equals_translating_the_scene_back(
         graze_s = shifted.link_distances(q, [link])[link].distance_m
         assert min(graze_m, graze_s) <= 1e-4, (link, graze_m, graze_s)
     # FCL's GJK distance to its cylinder is not exact (planning.collision's docstring): the
-    # same geometry posed two ways has differed by up to 1.4 mm here (a fresh-clone CI run
-    # drew 4.5 against 3.1 mm), so the distances only have to agree to 2.5 mm; a base pose
-    # applied wrongly would move them by up to the 60 mm translation drawn.
-    assert d_m == pytest.approx(d_s, abs=2.5e-3)
+    # same geometry posed two ways has differed by up to 1.4 mm here, and fresh-clone CI runs
+    # drew 4.5 against 3.1 mm and 10.5 against 13.4 mm, so the distances only have to agree to
+    # 5 mm; a base pose applied wrongly would move them by up to the 60 mm translation drawn.
+    assert d_m == pytest.approx(d_s, abs=5e-3)
 
 
 @settings(max_examples=25, deadline=None)
