@@ -545,18 +545,16 @@ class GraspPlanner:
             return None
         problem = self._base_job.problem
         if problem.plane is not None:
+            up = np.asarray(problem.plane.normal, dtype=np.float64)
+            g = self.settings.params.grasp
             opposed = hanging_first(
                 opposed,
                 np.mean([c.stop.contact_hand for c in curl.values()], axis=0),
                 _centre_estimate(problem),
-                np.asarray(problem.plane.normal, dtype=np.float64),
-                self.settings.params.grasp.hang_tolerance_m,
+                up,
+                g.hang_tolerance_m,
             )
-            opposed = pressing_last(
-                opposed,
-                np.asarray(problem.plane.normal, dtype=np.float64),
-                self.settings.params.grasp.thumb_press_max_cos,
-            )
+            opposed = pressing_last(opposed, up, g.thumb_press_max_cos)
 
         def check(c: Mapping[str, Candidate | None]) -> tuple[str | None, _Choice | None]:
             sources = {

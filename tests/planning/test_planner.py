@@ -47,9 +47,15 @@ def planner(settings: GraspdSettings) -> GraspPlanner:
     return make_planner(settings)
 
 
-def make_planner(settings: GraspdSettings, **kw) -> GraspPlanner:
+def make_planner(settings: GraspdSettings, roomy: bool = False, **kw) -> GraspPlanner:
+    """The planner as configured; `roomy`: with 10x the finger and hand budgets, for tests of
+    a fault that a loaded machine must not turn into a planning timeout."""
+    ps = settings.for_planning()
+    if roomy:
+        budgets = dataclasses.replace(ps.budgets, finger_plan_ms=400.0, hand_plan_ms=800.0)
+        ps = dataclasses.replace(ps, budgets=budgets)
     return GraspPlanner(
-        settings.for_planning(),
+        ps,
         leaf_size=settings.perception.bvh_leaf_size,
         point_radius_m=settings.perception.voxel_size_m / 2,
         **kw,
@@ -331,15 +337,7 @@ def test_a_crashed_worker_falls_back_for_its_finger(
     scene, truth = perceive_shot(settings)
     # Generous budgets (10x): on a loaded machine (a fresh-clone CI run) a late job of another
     # finger fell back too, which is the planner working, not what this test is about.
-    budgets = dataclasses.replace(settings.budgets, finger_plan_ms=400.0, hand_plan_ms=800.0)
-    ps = dataclasses.replace(settings.for_planning(), budgets=budgets)
-    planner = GraspPlanner(
-        ps,
-        pool=pool,
-        job_fn=pool_jobs.finger_job_crashing,
-        leaf_size=settings.perception.bvh_leaf_size,
-        point_radius_m=settings.perception.voxel_size_m / 2,
-    )
+    planner = make_planner(settings, roomy=True, pool=pool, job_fn=pool_jobs.finger_job_crashing)
     before = pool.stats.replaced
     plan = planner.plan(scene, planner.model.neutral())
     assert plan.ok, plan.reason
@@ -368,14 +366,7 @@ def test_a_failed_job_on_a_shapeless_object_falls_back_to_the_completed_points(
     scene, truth = perceive_shot(settings, objects=("bunny.obj@0.039",))
     assert scene.target.primitive_hand.kind == "none"
     # Generous budgets (10x): a loaded machine must not make this a planning timeout.
-    budgets = dataclasses.replace(settings.budgets, finger_plan_ms=400.0, hand_plan_ms=800.0)
-    ps = dataclasses.replace(settings.for_planning(), budgets=budgets)
-    planner = GraspPlanner(
-        ps,
-        job_fn=index_raises,
-        leaf_size=settings.perception.bvh_leaf_size,
-        point_radius_m=settings.perception.voxel_size_m / 2,
-    )
+    planner = make_planner(settings, roomy=True, job_fn=index_raises)
     plan = planner.plan(scene, planner.model.neutral())
     assert plan.ok, plan.reason
     assert any("index" in n and "raised" in n for n in plan.notes), plan.notes
@@ -408,14 +399,7 @@ def test_a_hung_worker_costs_only_its_finger_which_falls_back(
 ) -> None:
     scene, truth = perceive_shot(settings)
     # Generous budgets (10x the configured ones): a hang must end at the deadline, not later.
-    budgets = dataclasses.replace(settings.budgets, finger_plan_ms=400.0, hand_plan_ms=800.0)
-    ps = dataclasses.replace(settings.for_planning(), budgets=budgets)
-    planner = GraspPlanner(
-        ps,
-        pool=pool,
-        job_fn=pool_jobs.finger_job_hanging,
-        point_radius_m=settings.perception.voxel_size_m / 2,
-    )
+    planner = make_planner(settings, roomy=True, pool=pool, job_fn=pool_jobs.finger_job_hanging)
     plan = planner.plan(scene, planner.model.neutral())
     assert plan.ok, plan.reason
     assert plan.fingers["thumb"].source == "fallback"

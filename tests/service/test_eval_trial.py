@@ -108,9 +108,14 @@ def test_the_small_sphere_is_squeezed_across_not_pressed_onto_the_table() -> Non
         noise="realsense",
         shake=False,
     )
-    result, _ = run_trial(SETTINGS, spec)
+    # 10x the planning budgets: in `make test` a loaded machine once made this a planning
+    # timeout and then no plan; the thumb's contact is the same with either budget (0.255).
+    roomy = load_settings(
+        env={}, overrides=["budgets.finger_plan_ms=400", "budgets.hand_plan_ms=800"]
+    )
+    result, _ = run_trial(roomy, spec)
     _assert_held(result, 0.03)
-    world, placed, _ = build_trial_world(SETTINGS, spec)
+    world, placed, _ = build_trial_world(roomy, spec)
     try:
         centre_world = world.object_pose(placed[0])[:3, 3]
         hand_T_world = np.linalg.inv(world.wrist_pose())
