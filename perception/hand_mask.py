@@ -46,13 +46,16 @@ def near_hand(points_hand: np.ndarray, shape: HandShape, margin_m: float) -> np.
     if len(cand) == 0:
         return out
     q = p[cand]
-    hit = np.zeros(len(q), dtype=bool)
-    ab = shape.seg_b - shape.seg_a  # (n, 3)
-    ab2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
-    for a, d, d2, r in zip(shape.seg_a, ab, ab2, shape.radii, strict=True):
-        t = np.clip((q - a) @ d / d2, 0.0, 1.0)
-        closest = a + t[:, None] * d
-        hit |= np.einsum("ij,ij->i", q - closest, q - closest) <= (r + margin_m) ** 2
+    # All capsules at once, by expanding |q - a - t d|^2: one (points x capsules) matrix per
+    # term instead of a pass over the points per capsule (35 of them on the O7).
+    a, d = shape.seg_a, shape.seg_b - shape.seg_a
+    d2 = np.maximum(np.einsum("ij,ij->i", d, d), 1e-18)
+    qa, qd = q @ a.T, q @ d.T
+    along = qd - np.einsum("ij,ij->i", a, d)  # (q - a) . d
+    t = np.clip(along / d2, 0.0, 1.0)
+    qq = np.einsum("ij,ij->i", q, q)[:, None]
+    dist2 = qq - 2.0 * qa + np.einsum("ij,ij->i", a, a) - 2.0 * t * along + t * t * d2
+    hit = np.any(dist2 <= (shape.radii + margin_m) ** 2, axis=1)
     for T, h in zip(shape.box_T, shape.box_half, strict=True):
         local = (q - T[:3, 3]) @ T[:3, :3]
         hit |= np.all(np.abs(local) <= h + margin_m, axis=1)

@@ -166,10 +166,13 @@ def _validate(frame: RGBDFrame) -> tuple[PerceptionFailure, str] | None:
         or not np.allclose(T[3], [0, 0, 0, 1])
     ):
         return PerceptionFailure.BAD_INPUT, "hand_T_cam must be a finite rigid transform"
-    with np.errstate(invalid="ignore"):
-        if not np.any(np.isfinite(depth) & (depth > 0)):
-            return PerceptionFailure.EMPTY_DEPTH, "the depth image has no valid reading"
     return None
+
+
+def _valid_depth(depth: np.ndarray) -> np.ndarray:
+    """Readings that are finite and positive (NaN compares false; +inf is no reading)."""
+    with np.errstate(invalid="ignore"):
+        return (depth > 0) & (depth < np.inf)
 
 
 def perceive(
@@ -207,8 +210,22 @@ def perceive(
             clock,
         )
     v0, v1, u0, u1 = roi
-    depth = np.asarray(frame.depth_m, dtype=np.float32)[v0:v1, u0:u1]
-    depth = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32)
+    # Crop before converting: a float64 frame costs its whole image otherwise.
+    depth = np.asarray(np.asarray(frame.depth_m)[v0:v1, u0:u1], dtype=np.float32)
+    valid = _valid_depth(depth)
+    if not valid.any():
+        # Only now the whole image: it tells an empty frame from an empty workspace.
+        if not _valid_depth(np.asarray(frame.depth_m)).any():
+            return _fail(
+                frame, PerceptionFailure.EMPTY_DEPTH, "the depth image has no valid reading", clock
+            )
+        return _fail(
+            frame,
+            PerceptionFailure.NOTHING_IN_WORKSPACE,
+            "no depth reading inside the workspace",
+            clock,
+        )
+    depth = np.where(valid, depth, np.float32(0.0))
     clock.lap("crop_image")
     depth = pre.bilateral(depth, p)
     clock.lap("bilateral")

@@ -59,7 +59,7 @@ def bilateral(depth: np.ndarray, params: PerceptionParams) -> np.ndarray:
         .as_tensor()
         .numpy()[..., 0]
     )
-    return np.where(depth > 0, out, 0.0).astype(np.float32)
+    return np.where(depth > 0, out, np.float32(0.0))  # a float 0.0 would make it float64
 
 
 def pixel_stride(depth: np.ndarray, k: CameraIntrinsics, voxel_m: float) -> int:
@@ -166,8 +166,12 @@ def voxelize(
             np.stack([np.bincount(inverse, a[:, j], len(occupied)) for j in range(3)], axis=1) / n
         )
 
-    order = np.argsort(inverse, kind="stable")
+    # A stable sort of 16-bit keys is a radix sort: a tenth of the time of int64's on a
+    # frame's tens of thousands of points.
+    narrow = np.uint16 if len(occupied) <= np.iinfo(np.uint16).max + 1 else inverse.dtype
+    order = np.argsort(inverse.astype(narrow), kind="stable")
     offsets = np.concatenate([[0], np.cumsum(counts)])
+
     vkeys = np.stack(np.unravel_index(occupied, grid.dims), axis=1)
     return VoxelCloud(
         mean(points_hand), mean(points_cam), mean(colour), vkeys, occupied, pixels[order], offsets
@@ -181,9 +185,17 @@ class NeighbourIndex:
 
     def __init__(self, keys: np.ndarray, radius_cells: int) -> None:
         r = radius_cells
-        self.dims = tuple(int(v) for v in keys.max(axis=0) + 2 * r + 1) if len(keys) else (1, 1, 1)
+        # The grid spans the keys' own box, not the workspace's from its origin: an object's
+        # voxels fill a few thousand cells of a workspace grid of millions, and filling the
+        # latter cost more than the lookups.
+        lo = keys.min(axis=0) if len(keys) else np.zeros(3, np.int64)
+        self.dims = (
+            tuple(int(v) for v in keys.max(axis=0) - lo + 2 * r + 1) if len(keys) else (1, 1, 1)
+        )
         self.flat = (
-            np.ravel_multi_index((keys + r).T, self.dims) if len(keys) else np.zeros(0, np.int64)
+            np.ravel_multi_index((keys - lo + r).T, self.dims)
+            if len(keys)
+            else np.zeros(0, np.int64)
         )
         self.grid = np.full(int(np.prod(self.dims)), -1, dtype=np.int64)
         self.grid[self.flat] = np.arange(len(keys))

@@ -378,7 +378,7 @@ def fit_best(
     fits = [f for f in map(attempt, makers) if f is not None]
     box = next((f for f in fits if f.kind == "box"), None)
     if up_hint is not None and box is not None and len(p) >= 5:
-        lying = _lying_cylinder(p, box, max_rms_m)
+        lying = _lying_cylinder(p, box, max_rms_m, max_size_m)
         if lying is not None:
             fits.append(lying)
     good = [f for f in fits if plausible(f)]
@@ -550,6 +550,29 @@ def _lstsq(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     here and the normal equations microseconds; callers centre and scale their columns, so
     squaring the condition number costs no accuracy that matters."""
     return np.linalg.lstsq(a.T @ a, a.T @ b, rcond=None)[0]
+
+
+def _median(a: np.ndarray) -> float:
+    """np.median of a 1-D array, by partition: np.median's generic path costs 20 us a call,
+    and the fits call it dozens of times a frame."""
+    n = len(a)
+    if n == 0:
+        return float("nan")
+    h = n // 2
+    if n % 2:
+        return float(np.partition(a, h)[h])
+    part = np.partition(a, [h - 1, h])
+    return float((part[h - 1] + part[h]) / 2.0)
+
+
+def _column_quantiles(a: np.ndarray, qs: tuple[float, ...]) -> np.ndarray:
+    """np.quantile(a, qs, axis=0) with its default linear interpolation, by partition (a
+    third of np.quantile's 120 us on the fits' few hundred points)."""
+    pos = np.asarray(qs) * (len(a) - 1)
+    lo = np.floor(pos).astype(np.int64)
+    hi = np.minimum(lo + 1, len(a) - 1)
+    part = np.partition(a, np.unique(np.concatenate([lo, hi])), axis=0)
+    return part[lo] + (part[hi] - part[lo]) * (pos - lo)[:, None]
 
 
 def _rms(res: np.ndarray) -> float:
@@ -783,7 +806,7 @@ def _trimmed_circle(
             return None
         rho = np.linalg.norm(_reject(p - circle[0], axis), axis=1)
         res = rho - circle[1]
-        sigma = 1.4826 * float(np.median(np.abs(res[side])))
+        sigma = 1.4826 * _median(np.abs(res[side]))
         trimmed = side & (np.abs(res) <= max(cfg.sigmas * sigma, cfg.min_inlier))
         if trimmed.sum() < 5 or np.count_nonzero(trimmed != side) <= _SETTLED_FRACTION * len(p):
             break
@@ -813,7 +836,7 @@ def _fit_cylinder_on_axis(
         cyl = _refine_cylinder(p[side], p[top], p[bottom], cyl, free, cfg.iterations)
         t, rho = _radial(p, cyl)
         res = rho - cyl.radius
-        sigma = 1.4826 * float(np.median(np.abs(res[side])))
+        sigma = 1.4826 * _median(np.abs(res[side]))
         threshold = max(cfg.sigmas * sigma, cfg.min_inlier)
         on_side = np.abs(res) <= threshold
         new_side = on_side & _away_from_ends(p, cyl.axis, cfg.band)
@@ -1009,11 +1032,11 @@ def _box_faces(local: np.ndarray, cfg: _BoxConfig) -> _BoxFaces:
     out_lo, out_hi = lo.copy(), hi.copy()
     face_lo, face_hi = np.zeros(3, dtype=bool), np.zeros(3, dtype=bool)
     observed = np.ones(3)
-    q01, q99 = np.quantile(local, [0.01, 0.99], axis=0)
+    q01, q99 = _column_quantiles(local, (0.01, 0.99))
     for k in range(3):
         s = local[:, k]
         if q99[k] - q01[k] < cfg.thin:
-            out_lo[k] = out_hi[k] = float(np.median(s))
+            out_lo[k] = out_hi[k] = _median(s)
             observed[k] = 0.0
             continue
         # The neighbouring faces' points lie within the band of the extremes.
@@ -1023,7 +1046,7 @@ def _box_faces(local: np.ndarray, cfg: _BoxConfig) -> _BoxFaces:
             # A face fills its slab's interior; the edges of faces orthogonal to it only
             # reach the slab's rim, so a count of interior points tells the two apart.
             if face.sum() >= cfg.min_face and face.sum() >= _FACE_INTERIOR_SHARE * slab.sum():
-                (out_hi if is_hi else out_lo)[k] = float(np.median(s[face]))
+                (out_hi if is_hi else out_lo)[k] = _median(s[face])
                 (face_hi if is_hi else face_lo)[k] = True
     return _BoxFaces(out_lo, out_hi, face_lo, face_hi, observed)
 
@@ -1144,14 +1167,23 @@ def _fit_box_with_up(
 _LYING_TILT_SIN = math.sin(math.radians(5.0))
 
 
-def _lying_cylinder(p: np.ndarray, box: Primitive, max_rms_m: float) -> Primitive | None:
+def _lying_cylinder(
+    p: np.ndarray, box: Primitive, max_rms_m: float, max_diameter_m: float
+) -> Primitive | None:
     """A cylinder lying on the support, its axis along one of the horizontal axes of the box
     standing there (the footprint of a lying cylinder is a rectangle along its axis). The
     horizontal axes are screened on a subsample; the full fit, axis free, only runs when the
     screen fits within max_rms_m: a curved side that a box fits within the tolerance (a thin
-    can) is then still told apart."""
+    can) is then still told apart.
+
+    A screened circle wider than `max_diameter_m` (a radius of twice the largest plausible
+    one) is passed over: a box's flat face fits a circle of metres (the block seen face-on:
+    131 km) within the tolerance, and the full fit that then ran cost 3-19 ms a frame, only
+    for fit_best to reject its size."""
     level = [box.axes[:, 0], box.axes[:, 1]]  # a lying can's footprint is along its axis
-    trials = _screen_cylinder_axes(p, level, _CYLINDER_DEFAULTS, free_axis=False)
+    trials = _screen_cylinder_axes(
+        p, level, _CYLINDER_DEFAULTS, max_radius_m=max_diameter_m, free_axis=False
+    )
     if not trials or trials[0][0] > max_rms_m:
         return None
     try:

@@ -319,6 +319,29 @@ def test_bad_frames_give_a_typed_failure(settings, base_shot, change, failure) -
     assert result.scene.reason
 
 
+def test_readings_only_outside_the_workspaces_image_are_an_empty_workspace(settings) -> None:
+    """The fixed camera's workspace covers a part of its image: with readings only around
+    that part, the frame is not empty but the workspace is (the crop is checked first)."""
+    from perception import preprocess as pre
+
+    shot = shoot(settings, ("cylinder",), "fixed")
+    f = shot.frame
+    roi = pre.workspace_roi(
+        f.intrinsics, pre.invert(np.asarray(f.hand_T_cam)), settings.for_perception().workspace
+    )
+    assert roi is not None and roi != (0, f.intrinsics.height, 0, f.intrinsics.width)
+    v0, v1, u0, u1 = roi
+    depth = np.asarray(f.depth_m, dtype=np.float64).copy()  # float64: the crop converts it
+    depth[v0:v1, u0:u1] = np.nan
+    result = perceive(_frame_with(shot, depth_m=depth), settings.for_perception())
+    assert result.scene.failure == PerceptionFailure.NOTHING_IN_WORKSPACE, result.scene.reason
+    # The same frame with its readings is perceived (float64 depth is converted after the crop).
+    whole = perceive(
+        _frame_with(shot, depth_m=np.asarray(f.depth_m, np.float64)), settings.for_perception()
+    )
+    assert whole.scene.found, whole.scene.reason
+
+
 def test_only_the_table_is_no_object(settings) -> None:
     world, _ = build_scene(
         settings, SceneRequest(objects=("cube",), offset_m=(0.6, 0.4, 0)), "tiny"

@@ -151,3 +151,45 @@ def test_near_hand_matches_capsule_and_box_distances() -> None:
         ]
     )
     assert near_hand(pts, shape, 0.003).tolist() == [True, False, True, True, False]
+
+
+def _capsule_distance_by_fcl(q: np.ndarray, a: np.ndarray, b: np.ndarray, r: float) -> float:
+    """A point's distance to a capsule's surface (negative inside), from FCL: the capsule is
+    FCL's, centred and along its local z, posed between a and b."""
+    import fcl
+
+    axis = b - a
+    length = float(np.linalg.norm(axis))
+    z = axis / length
+    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    rot = np.column_stack([x, np.cross(z, x), z])
+    capsule = fcl.CollisionObject(fcl.Capsule(r, length), fcl.Transform(rot, (a + b) / 2))
+    point = fcl.CollisionObject(fcl.Sphere(1e-9), fcl.Transform(q))
+    # A point inside comes back as 0 or less: below the margin either way.
+    return float(fcl.distance(capsule, point, fcl.DistanceRequest(), fcl.DistanceResult()))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_near_hand_agrees_with_fcl_on_random_capsules(seed: int) -> None:
+    """Several capsules at once (the O7 has 35), against FCL's point-to-capsule distance;
+    points within 0.1 mm of the margin are left out (FCL's own tolerance)."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 8))
+    a = rng.uniform(-0.05, 0.05, (n, 3))
+    b = a + rng.uniform(0.005, 0.04, (n, 1)) * _unit_rows(rng.normal(size=(n, 3)))
+    radii = rng.uniform(0.003, 0.012, n)
+    shape = HandShape(a, b, radii, np.zeros((0, 4, 4)), np.zeros((0, 3)))
+    margin = 0.003
+    pts = rng.uniform(-0.08, 0.08, (300, 3))
+    got = near_hand(pts, shape, margin)
+    for q, hit in zip(pts, got, strict=True):
+        d = min(_capsule_distance_by_fcl(q, a[i], b[i], radii[i]) for i in range(n))
+        if abs(d - margin) > 1e-4:
+            assert hit == (d <= margin), (q, d)
+
+
+def _unit_rows(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=1, keepdims=True)

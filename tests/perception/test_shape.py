@@ -646,3 +646,17 @@ def test_fit_best_with_too_few_points_is_none() -> None:
     best = fit_best(points, UP, np.zeros(3))
     assert best.kind == "none"
     assert best.rms_m == math.inf
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(st.floats(-1.0, 1.0, allow_nan=False, allow_subnormal=False), min_size=1, max_size=60)
+)
+def test_the_fits_partition_median_and_quantiles_equal_numpys(values: list[float]) -> None:
+    from perception.shape import _column_quantiles, _median
+
+    a = np.asarray(values)
+    assert _median(a) == np.median(a)
+    cols = np.column_stack([a, -a, a * a])
+    got = _column_quantiles(cols, (0.01, 0.5, 0.99))
+    assert np.allclose(got, np.quantile(cols, [0.01, 0.5, 0.99], axis=0), rtol=0, atol=1e-12)
