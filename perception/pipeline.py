@@ -230,10 +230,9 @@ def perceive(
     depth = pre.bilateral(depth, p)
     clock.lap("bilateral")
     stride = pre.pixel_stride(depth, k, p.voxel_size_m)
-    pts_cam, pix = pre.deproject(depth, k, v0, u0, stride)
-    pts_hand = pts_cam @ hand_T_cam[:3, :3].T + hand_T_cam[:3, 3]
-    inside = np.all((pts_hand >= ws.crop_min_m) & (pts_hand <= ws.crop_max_m), axis=1)
-    pts_cam, pts_hand, pix = pts_cam[inside], pts_hand[inside], pix[inside]
+    pts_cam, pts_hand, pix = pre.deproject_in_box(
+        depth, k, v0, u0, stride, hand_T_cam, np.asarray(ws.crop_min_m), np.asarray(ws.crop_max_m)
+    )
     clock.lap("deproject_crop")
     if len(pix) == 0:
         return _fail(

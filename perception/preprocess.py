@@ -79,15 +79,45 @@ def deproject(
     """Points (N, 3) in the camera frame of the valid pixels of a depth crop whose top-left
     pixel is (u0, v0), taking every `stride`-th row and column, and their flat pixel indices
     in the full image."""
+    x, y, z, pix = _deprojected(depth, k, v0, u0, stride)
+    return np.column_stack([x, y, z]), pix
+
+
+def _deprojected(
+    depth: np.ndarray, k: CameraIntrinsics, v0: int, u0: int, stride: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """`deproject`'s coordinates as flat arrays (x, y, z) and the flat pixels."""
     sub = depth[::stride, ::stride]
     vv, uu = np.nonzero(sub > 0)
     z = sub[vv, uu].astype(np.float64)
     v, u = vv * stride + v0, uu * stride + u0
-    pts = np.empty((len(z), 3))
-    pts[:, 0] = (u - k.cx) * z / k.fx
-    pts[:, 1] = (v - k.cy) * z / k.fy
-    pts[:, 2] = z
-    return pts, v * k.width + u
+    return (u - k.cx) * z / k.fx, (v - k.cy) * z / k.fy, z, v * k.width + u
+
+
+def deproject_in_box(
+    depth: np.ndarray,
+    k: CameraIntrinsics,
+    v0: int,
+    u0: int,
+    stride: int,
+    hand_T_cam: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`deproject`, keeping only the points whose hand-frame position lies in the box
+    [lo, hi]: (points in the camera frame, the same in the hand frame, flat pixels).
+
+    Coordinate by coordinate on flat arrays: the (N, 3) matmul and row-wise `all` cost four
+    times as much on the tens of thousands of points of a frame."""
+    x, y, z, pix = _deprojected(depth, k, v0, u0, stride)
+    R, t = hand_T_cam[:3, :3], hand_T_cam[:3, 3]
+    hand = [R[i, 0] * x + R[i, 1] * y + R[i, 2] * z + t[i] for i in range(3)]
+    inside = (hand[0] >= lo[0]) & (hand[0] <= hi[0])
+    inside &= (hand[1] >= lo[1]) & (hand[1] <= hi[1])
+    inside &= (hand[2] >= lo[2]) & (hand[2] <= hi[2])
+    pts_cam = np.column_stack([x[inside], y[inside], z[inside]])
+    pts_hand = np.column_stack([c[inside] for c in hand])
+    return pts_cam, pts_hand, pix[inside]
 
 
 @dataclass(frozen=True)

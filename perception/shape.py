@@ -370,13 +370,25 @@ def fit_best(
             and (view is None or _behind_surface(f, p, view, behind_tolerance_m))
         )
 
-    makers: list[Callable[[], Primitive]] = [
-        lambda: fit_sphere(p),
-        lambda: fit_cylinder(p, up_hint),
-        lambda: fit_box(p, up_hint),
-    ]
-    fits = [f for f in map(attempt, makers) if f is not None]
-    box = next((f for f in fits if f.kind == "box"), None)
+    # In order of simplicity. The first plausible fit within `prefer_simpler_m` of zero RMS
+    # wins whatever the later ones reach (an RMS is no less than zero), so they are not
+    # fitted: the box and the lying cylinder cost 5 ms a frame that a clean can or ball need
+    # not pay. (After a plausible sphere, a cylinder cannot win this way: a sphere within
+    # prefer_simpler_m of the cylinder's RMS would still be preferred.)
+    fits: list[Primitive] = []
+    simpler_plausible = False
+    for fit in (lambda: fit_sphere(p), lambda: fit_cylinder(p, up_hint)):
+        f = attempt(fit)
+        if f is None:
+            continue
+        fits.append(f)
+        if plausible(f):
+            if f.rms_m <= prefer_simpler_m and not simpler_plausible:
+                return f
+            simpler_plausible = True
+    box = attempt(lambda: fit_box(p, up_hint))
+    if box is not None:
+        fits.append(box)
     if up_hint is not None and box is not None and len(p) >= 5:
         lying = _lying_cylinder(p, box, max_rms_m, max_size_m)
         if lying is not None:

@@ -193,3 +193,33 @@ def test_near_hand_agrees_with_fcl_on_random_capsules(seed: int) -> None:
 
 def _unit_rows(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(1, 4))
+def test_deprojecting_into_the_box_keeps_exactly_the_points_inside_it(
+    seed: int, stride: int
+) -> None:
+    """Against the plain deprojection moved into the hand frame by the matrix and cut by
+    the box there."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(seed)
+    depth = rng.uniform(0.2, 0.9, (48, 64)).astype(np.float32)
+    depth[rng.random(depth.shape) < 0.2] = 0.0
+    T = np.eye(4)
+    T[:3, :3] = Rotation.random(random_state=seed).as_matrix()
+    T[:3, 3] = rng.uniform(-0.3, 0.3, 3)
+    lo, hi = np.array([-0.2, -0.25, -0.3]), np.array([0.3, 0.2, 0.25])
+    crop = depth[5:40, 3:60]
+    cam, hand, pix = pre.deproject_in_box(crop, K, 5, 3, stride, T, lo, hi)
+    ref_cam, ref_pix = pre.deproject(crop, K, 5, 3, stride)
+    ref_hand = ref_cam @ T[:3, :3].T + T[:3, 3]
+    # Points within a rounding error of a face may fall either way.
+    margin = np.minimum(np.abs(ref_hand - lo), np.abs(ref_hand - hi)).min(axis=1) > 1e-12
+    inside = np.all((ref_hand >= lo) & (ref_hand <= hi), axis=1)
+    got = np.isin(ref_pix, pix)
+    assert np.array_equal(got[margin], inside[margin])
+    keep = np.searchsorted(ref_pix, pix)  # pixels come out in the same (row-major) order
+    assert np.allclose(cam, ref_cam[keep], atol=1e-12)
+    assert np.allclose(hand, ref_hand[keep], atol=1e-12)
