@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from config.schema import PerceptionSettings
+from config.schema import PerceptionParams, PerceptionSettings
 from drivers.types import RGBDFrame
 from perception import preprocess as pre
 from perception import segment, shape
@@ -40,7 +40,8 @@ FIT_MAX_POINTS = 400
 class _MaskSource:
     """What it takes to map every pixel (not only the sampled ones) onto the voxels."""
 
-    depth: np.ndarray  # the filtered depth crop
+    depth: np.ndarray  # the depth crop, unfiltered (filtered here at full resolution)
+    params: PerceptionParams
     roi: tuple[int, int, int, int]
     grid: pre.VoxelGrid
     target_cells: np.ndarray  # bool over the grid
@@ -69,7 +70,8 @@ class Perception:
             return mask.reshape(height, width)
         v0, _, u0, _ = src.roi
         hand_T_cam = self.scene.hand_T_cam
-        pts, pix = pre.deproject(src.depth, self._intrinsics, v0, u0)
+        depth = pre.bilateral(src.depth, src.params)
+        pts, pix = pre.deproject(depth, self._intrinsics, v0, u0)
         ph = pts @ hand_T_cam[:3, :3].T + hand_T_cam[:3, 3]
         lo, voxel, dims = src.grid.origin, src.grid.voxel_m, np.asarray(src.grid.dims)
         k = np.floor((ph - lo) / voxel).astype(np.int64)
@@ -97,7 +99,7 @@ class Perception:
         v0, v1, u0, u1 = src.roi
         mask[v0:v1, u0:u1] = _grow_in_image(
             mask[v0:v1, u0:u1],
-            src.depth,
+            depth,
             chroma,
             blocked,
             src.grow_px,
@@ -227,11 +229,13 @@ def perceive(
         )
     depth = np.where(valid, depth, np.float32(0.0))
     clock.lap("crop_image")
-    depth = pre.bilateral(depth, p)
-    clock.lap("bilateral")
+    # The filter runs on the pixels that are sampled: a hand-mounted camera close to the
+    # object samples every third or fourth, and filtering them all cost 3 ms of nothing.
     stride = pre.pixel_stride(depth, k, p.voxel_size_m)
+    sampled = pre.bilateral(depth[::stride, ::stride], p, stride)
+    clock.lap("bilateral")
     pts_cam, pts_hand, pix = pre.deproject_in_box(
-        depth, k, v0, u0, stride, hand_T_cam, np.asarray(ws.crop_min_m), np.asarray(ws.crop_max_m)
+        sampled, k, v0, u0, stride, hand_T_cam, np.asarray(ws.crop_min_m), np.asarray(ws.crop_max_m)
     )
     clock.lap("deproject_crop")
     if len(pix) == 0:
@@ -359,6 +363,7 @@ def perceive(
     order = np.argsort(tvox.flat)
     source = _MaskSource(
         depth,
+        p,
         roi,
         grid,
         cells,

@@ -45,16 +45,19 @@ def workspace_roi(
     return v0, v1, u0, u1
 
 
-def bilateral(depth: np.ndarray, params: PerceptionParams) -> np.ndarray:
-    """Edge-preserving smoothing of metric depth; pixels without a reading stay without."""
+def bilateral(depth: np.ndarray, params: PerceptionParams, stride: int = 1) -> np.ndarray:
+    """Edge-preserving smoothing of metric depth; pixels without a reading stay without.
+    With `stride`, `depth` is every stride-th pixel of the image and the kernel's reach and
+    spatial sigma, in full-resolution pixels, are kept (at least one sampled neighbour)."""
     if params.bilateral_kernel_px <= 1 or depth.size == 0:
         return depth
+    reach = max(1, round((params.bilateral_kernel_px // 2) / stride))
     img = o3d.t.geometry.Image(o3d.core.Tensor(np.ascontiguousarray(depth, dtype=np.float32)))
     out = (
         img.filter_bilateral(
-            params.bilateral_kernel_px,
+            2 * reach + 1,
             params.bilateral_sigma_depth_m,
-            params.bilateral_sigma_space_px,
+            params.bilateral_sigma_space_px / stride,
         )
         .as_tensor()
         .numpy()[..., 0]
@@ -79,15 +82,15 @@ def deproject(
     """Points (N, 3) in the camera frame of the valid pixels of a depth crop whose top-left
     pixel is (u0, v0), taking every `stride`-th row and column, and their flat pixel indices
     in the full image."""
-    x, y, z, pix = _deprojected(depth, k, v0, u0, stride)
+    x, y, z, pix = _deprojected(depth[::stride, ::stride], k, v0, u0, stride)
     return np.column_stack([x, y, z]), pix
 
 
 def _deprojected(
-    depth: np.ndarray, k: CameraIntrinsics, v0: int, u0: int, stride: int
+    sub: np.ndarray, k: CameraIntrinsics, v0: int, u0: int, stride: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """`deproject`'s coordinates as flat arrays (x, y, z) and the flat pixels."""
-    sub = depth[::stride, ::stride]
+    """`deproject`'s coordinates as flat arrays (x, y, z) and the flat pixels, from the
+    sampled pixels `sub` (every stride-th of the crop)."""
     vv, uu = np.nonzero(sub > 0)
     z = sub[vv, uu].astype(np.float64)
     v, u = vv * stride + v0, uu * stride + u0
@@ -95,7 +98,7 @@ def _deprojected(
 
 
 def deproject_in_box(
-    depth: np.ndarray,
+    sampled: np.ndarray,
     k: CameraIntrinsics,
     v0: int,
     u0: int,
@@ -104,12 +107,13 @@ def deproject_in_box(
     lo: np.ndarray,
     hi: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """`deproject`, keeping only the points whose hand-frame position lies in the box
+    """`deproject` of the already sampled crop `sampled` (every stride-th pixel), keeping
+    only the points whose hand-frame position lies in the box
     [lo, hi]: (points in the camera frame, the same in the hand frame, flat pixels).
 
     Coordinate by coordinate on flat arrays: the (N, 3) matmul and row-wise `all` cost four
     times as much on the tens of thousands of points of a frame."""
-    x, y, z, pix = _deprojected(depth, k, v0, u0, stride)
+    x, y, z, pix = _deprojected(sampled, k, v0, u0, stride)
     R, t = hand_T_cam[:3, :3], hand_T_cam[:3, 3]
     hand = [R[i, 0] * x + R[i, 1] * y + R[i, 2] * z + t[i] for i in range(3)]
     inside = (hand[0] >= lo[0]) & (hand[0] <= hi[0])

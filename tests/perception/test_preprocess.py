@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -212,7 +213,7 @@ def test_deprojecting_into_the_box_keeps_exactly_the_points_inside_it(
     T[:3, 3] = rng.uniform(-0.3, 0.3, 3)
     lo, hi = np.array([-0.2, -0.25, -0.3]), np.array([0.3, 0.2, 0.25])
     crop = depth[5:40, 3:60]
-    cam, hand, pix = pre.deproject_in_box(crop, K, 5, 3, stride, T, lo, hi)
+    cam, hand, pix = pre.deproject_in_box(crop[::stride, ::stride], K, 5, 3, stride, T, lo, hi)
     ref_cam, ref_pix = pre.deproject(crop, K, 5, 3, stride)
     ref_hand = ref_cam @ T[:3, :3].T + T[:3, 3]
     # Points within a rounding error of a face may fall either way.
@@ -223,3 +224,25 @@ def test_deprojecting_into_the_box_keeps_exactly_the_points_inside_it(
     keep = np.searchsorted(ref_pix, pix)  # pixels come out in the same (row-major) order
     assert np.allclose(cam, ref_cam[keep], atol=1e-12)
     assert np.allclose(hand, ref_hand[keep], atol=1e-12)
+
+
+@pytest.mark.parametrize("stride", [1, 2, 3, 4])
+def test_the_bilateral_filter_smooths_a_noisy_plane_and_keeps_a_step(stride: int) -> None:
+    """Against the truth the image was drawn from: a tilted plane with 2 mm of noise and a
+    5 cm step, sampled every stride-th pixel as the pipeline samples it. The noise drops
+    and the step stays a step (no pixel ends up between its two sides)."""
+    params = load_settings(env={}).for_perception().params
+    rng = np.random.default_rng(stride)
+    v, u = np.mgrid[0:240, 0:320]
+    truth = 0.4 + 0.0004 * u + 0.0002 * v + np.where(u >= 160, 0.05, 0.0)
+    noisy = (truth + rng.normal(0.0, 0.002, truth.shape)).astype(np.float32)
+    noisy[rng.random(truth.shape) < 0.05] = 0.0  # dropouts stay dropouts
+    sampled, true_s = noisy[::stride, ::stride], truth[::stride, ::stride]
+    out = pre.bilateral(sampled, params, stride)
+    assert np.array_equal(out > 0, sampled > 0)
+    valid = sampled > 0
+    before = np.std((sampled - true_s)[valid])
+    after = np.std((out - true_s)[valid])
+    assert after < 0.8 * before, (before, after)
+    err = np.abs(out - true_s)[valid]
+    assert err.max() < 0.02  # a pixel pulled halfway across the step would be 25 mm off
