@@ -50,11 +50,17 @@ def near_hand(points_hand: np.ndarray, shape: HandShape, margin_m: float) -> np.
     # term instead of a pass over the points per capsule (35 of them on the O7).
     a, d = shape.seg_a, shape.seg_b - shape.seg_a
     d2 = np.maximum(np.einsum("ij,ij->i", d, d), 1e-18)
-    qa, qd = q @ a.T, q @ d.T
-    along = qd - np.einsum("ij,ij->i", a, d)  # (q - a) . d
+    along = q @ d.T
+    along -= np.einsum("ij,ij->i", a, d)  # (q - a) . d
     t = np.clip(along / d2, 0.0, 1.0)
-    qq = np.einsum("ij,ij->i", q, q)[:, None]
-    dist2 = qq - 2.0 * qa + np.einsum("ij,ij->i", a, a) - 2.0 * t * along + t * t * d2
+    # |q - a|^2 - t (2 (q - a) . d - t |d|^2), in place: the matrices are the cost here.
+    dist2 = q @ (-2.0 * a.T)
+    dist2 += np.einsum("ij,ij->i", q, q)[:, None]
+    dist2 += np.einsum("ij,ij->i", a, a)
+    along *= 2.0
+    along -= t * d2
+    along *= t
+    dist2 -= along
     hit = np.any(dist2 <= (shape.radii + margin_m) ** 2, axis=1)
     for T, h in zip(shape.box_T, shape.box_half, strict=True):
         local = (q - T[:3, 3]) @ T[:3, :3]
