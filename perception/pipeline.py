@@ -229,8 +229,9 @@ def perceive(
         )
     depth = np.where(valid, depth, np.float32(0.0))
     clock.lap("crop_image")
-    # The filter runs on the pixels that are sampled: a hand-mounted camera close to the
-    # object samples every third or fourth, and filtering them all cost 3 ms of nothing.
+    # The filter runs on the sampled pixels only: a hand-mounted camera close to the object
+    # samples every 2nd to 4th pixel, and filtering every pixel cost 3 ms for samples never
+    # used.
     stride = pre.pixel_stride(depth, k, p.voxel_size_m)
     sampled = pre.bilateral(depth[::stride, ::stride], p, stride)
     clock.lap("bilateral")

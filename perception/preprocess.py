@@ -108,8 +108,8 @@ def deproject_in_box(
     hi: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """`deproject` of the already sampled crop `sampled` (every stride-th pixel), keeping
-    only the points whose hand-frame position lies in the box
-    [lo, hi]: (points in the camera frame, the same in the hand frame, flat pixels).
+    only the points whose hand-frame position lies in the box [lo, hi]: (points in the
+    camera frame, the same in the hand frame, flat pixels).
 
     Coordinate by coordinate on flat arrays: the (N, 3) matmul and row-wise `all` cost four
     times as much on the tens of thousands of points of a frame."""
