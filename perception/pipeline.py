@@ -1,7 +1,8 @@
 """The perception pipeline, one RGB-D frame to a scene model (the paper's BVH-AABB module):
 
-validate -> crop to the workspace in image space -> bilateral filter -> deproject -> crop to the
-workspace box in the hand frame -> voxel subsampling -> remove the hand's own points ->
+validate -> crop to the workspace in image space -> sample every n-th pixel -> bilateral filter
+of the samples -> deproject, keeping the workspace box in the hand frame -> voxel subsampling
+-> remove the hand's own points ->
 RANSAC support plane -> statistical outlier removal -> seeded region growing -> the target's
 model (normals, BVH, AABBs, hull, eta, principal axes, primitive) and the obstacles.
 
