@@ -133,6 +133,7 @@ class PerceptionParams:
     outlier_radius_cells: int = field(metadata=bounds(ge=1, le=6))
     plane_distance_m: float = field(metadata=bounds(gt=0.0, le=0.05))
     plane_iterations: int = field(metadata=bounds(ge=10, le=10000))
+    plane_score_points: int = field(metadata=bounds(ge=50, le=1_000_000))
     region_radius_m: float = field(metadata=bounds(gt=0.0, le=0.1))
     region_colour_threshold: float = field(metadata=bounds(gt=0.0, le=2.0))
     split_gap_m: float = field(metadata=bounds(ge=0.0, le=0.05))

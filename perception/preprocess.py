@@ -280,29 +280,98 @@ def support_plane(
     points_cam: np.ndarray, params: PerceptionParams
 ) -> tuple[Plane | None, np.ndarray]:
     """RANSAC's dominant plane, if it is large enough to be the support (a table spans beyond
-    any object the hand can hold): the plane and its inlier mask, else (None, all False)."""
-    none = np.zeros(len(points_cam), dtype=bool)
-    if len(points_cam) < 50:
+    any object the hand can hold): the plane and its inlier mask, else (None, all False).
+
+    `plane_iterations` planes through seeded random triples of points, each scored by its
+    inliers (within `plane_distance_m`) among `plane_score_points` seeded sample points (the
+    table is most of the cloud, so a sample ranks the candidates as all the points would);
+    the best is refitted by least squares to its inliers among all the points, twice. One
+    thread and a seeded generator: the same cloud gives the same plane on any machine and
+    under any load (open3d's threaded RANSAC did not under load, and a seeded trial could
+    then end differently from run to run)."""
+    pts = np.asarray(points_cam, dtype=float)
+    none = np.zeros(len(pts), dtype=bool)
+    if len(pts) < 50:
         return None, none
-    o3d.utility.random.seed(params.seed)
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_cam))
-    model, inliers = cloud.segment_plane(params.plane_distance_m, 3, params.plane_iterations)
-    inliers = np.asarray(inliers, dtype=np.int64)
-    if len(inliers) < 50:
+    model = _ransac_plane(
+        pts,
+        params.plane_distance_m,
+        params.plane_iterations,
+        params.plane_score_points,
+        np.random.default_rng(params.seed),
+    )
+    if model is None:
         return None, none
-    n = np.asarray(model[:3], dtype=float)
-    d = float(model[3]) / np.linalg.norm(n)
-    n = n / np.linalg.norm(n)
+    n, d = model
+    mask = np.abs(pts @ n + d) <= params.plane_distance_m
+    if np.count_nonzero(mask) < 50:
+        return None, none
     if d < 0:  # orient the normal toward the camera (the origin): the free side
         n, d = -n, -d
-    pts = points_cam[inliers]
     # In-plane extent: project onto two axes spanning the plane.
-    a = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a = _cross3(n, np.array([1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0]))
     a /= np.linalg.norm(a)
-    b = np.cross(n, a)
-    span = max(np.ptp(pts @ a), np.ptp(pts @ b))
+    inl = pts.take(np.flatnonzero(mask), axis=0)
+    span = max(np.ptp(inl @ a), np.ptp(inl @ _cross3(n, a)))
     if span < params.plane_min_extent_m:
         return None, none
-    mask = none.copy()
-    mask[inliers] = True
-    return Plane(n, d, len(inliers)), mask
+    return Plane(n, float(d), int(np.count_nonzero(mask))), mask
+
+
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    # np.cross costs 30-60 us a call in its argument handling, more than this whole function.
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
+_PLANE_REFITS = 2
+
+
+def _ransac_plane(
+    pts: np.ndarray, threshold: float, iterations: int, score_points: int, rng: np.random.Generator
+) -> tuple[np.ndarray, float] | None:
+    """(n, d) with |n| = 1 of the plane n . p + d = 0 that RANSAC finds (see
+    `support_plane`), or None when every sampled triple is degenerate (collinear)."""
+    m = len(pts)
+    triples = rng.integers(0, m, size=(iterations, 3))
+    a = pts[triples[:, 0]]
+    u, v = pts[triples[:, 1]] - a, pts[triples[:, 2]] - a
+    normals = np.column_stack(
+        [
+            u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1],
+            u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2],
+            u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0],
+        ]
+    )
+    length = np.sqrt(np.einsum("ij,ij->i", normals, normals))
+    # A triple spanning less than about a square millimetre defines no plane.
+    ok = length > 1e-6
+    if not ok.any():
+        return None
+    normals = normals[ok] / length[ok, None]
+    offsets = -np.einsum("ij,ij->i", normals, a[ok])
+    sample = pts[rng.integers(0, m, size=score_points)] if m > score_points else pts
+    # In place: a temporary of this size is fresh memory from the kernel each time, and its
+    # page faults cost several times the arithmetic.
+    dist = sample @ normals.T
+    dist += offsets
+    np.abs(dist, out=dist)
+    scores = np.count_nonzero(dist <= threshold, axis=0)
+    best = int(np.argmax(scores))  # the first of equals: deterministic
+    n, d = normals[best], float(offsets[best])
+    for _ in range(_PLANE_REFITS):
+        # `take` of the indices, not a boolean row index: 5x faster on (m, 3) rows.
+        inliers = pts.take(np.flatnonzero(np.abs(pts @ n + d) <= threshold), axis=0)
+        k = len(inliers)
+        if k < 3:
+            break
+        # The least-squares plane's normal: the covariance's smallest eigenvector, from the
+        # moments of the points (one product; at table distances the cancellation in
+        # E[p p^T] - c c^T is far below the noise's millimetre scale).
+        moments = inliers.T @ inliers / k
+        centre = np.ones(k) @ inliers / k
+        _, vectors = np.linalg.eigh(moments - np.outer(centre, centre))
+        n = vectors[:, 0]
+        d = -float(n @ centre)
+    return n, d

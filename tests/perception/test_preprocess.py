@@ -246,3 +246,86 @@ def test_the_bilateral_filter_smooths_a_noisy_plane_and_keeps_a_step(stride: int
     assert after < 0.8 * before, (before, after)
     err = np.abs(out - true_s)[valid]
     assert err.max() < 0.02  # a pixel pulled halfway across the step would be 25 mm off
+
+
+def _unit_normal(rng: np.random.Generator) -> np.ndarray:
+    n = rng.normal(size=3)
+    return n / np.linalg.norm(n)
+
+
+def _basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    a = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    return a, np.cross(n, a)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.floats(0.5, 0.95), st.integers(500, 8000))
+def test_the_support_plane_is_found_through_objects_and_noise(
+    seed: int, share: float, n: int
+) -> None:
+    """Against the plane the points were drawn from: a 40 cm table with 1 mm of noise,
+    `share` of the cloud (the pipeline's clouds hold 2500-9000 voxels, mostly table), the rest
+    object points 1-10 cm above it. The normal is found within
+    1 deg (oriented toward the camera at the origin), the offset within 1 mm, and the inlier
+    mask holds the table's points and no object point."""
+    params = load_settings(env={}).for_perception().params
+    rng = np.random.default_rng(seed)
+    normal = _unit_normal(rng)
+    if normal[2] > 0:  # the camera (origin) on the free side: the table lies ahead of it
+        normal = -normal
+    centre = -0.6 * normal  # the table's nearest point, 60 cm from the camera
+    a, b = _basis(normal)
+    k = max(50, int(share * n))
+    s, t = rng.uniform(-0.2, 0.2, (2, k))
+    table = centre + np.outer(s, a) + np.outer(t, b) + np.outer(rng.normal(0, 0.001, k), normal)
+    s, t = rng.uniform(-0.05, 0.05, (2, n - k))
+    above = rng.uniform(0.01, 0.10, n - k)  # toward the camera
+    objects = centre + np.outer(s, a) + np.outer(t, b) + np.outer(above, normal)
+    order = rng.permutation(n)
+    pts = np.concatenate([table, objects])[order]
+    is_table = order < len(table)
+    plane, mask = pre.support_plane(pts, params)
+    assert plane is not None
+    assert np.degrees(np.arccos(min(1.0, float(plane.normal @ normal)))) < 1.0
+    assert abs(plane.offset - float(-normal @ centre)) < 0.001
+    assert plane.inliers == int(mask.sum())
+    assert not np.any(mask & ~is_table)
+    # 1 mm noise against the 4 mm band: all but the rare 4-sigma point are inliers.
+    assert mask[is_table].mean() > 0.99
+
+
+def test_the_support_plane_is_the_same_under_concurrent_load() -> None:
+    """The same cloud gives the same plane and mask, bit for bit, however many copies run at
+    once (open3d's threaded RANSAC did not, so a seeded trial could end differently)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    params = load_settings(env={}).for_perception().params
+    rng = np.random.default_rng(7)
+    n = 4000
+    table = np.c_[rng.uniform(-0.2, 0.2, (n, 2)), 0.5 + rng.normal(0, 0.002, n)]
+    box = np.c_[rng.uniform(-0.03, 0.03, (800, 2)), rng.uniform(0.4, 0.49, 800)]
+    pts = np.concatenate([table, box])
+    first, mask = pre.support_plane(pts, params)
+    assert first is not None
+    with ThreadPoolExecutor(4) as pool:
+        runs = list(pool.map(lambda _: pre.support_plane(pts, params), range(16)))
+    for plane, m in runs:
+        assert plane is not None
+        assert np.array_equal(plane.normal, first.normal) and plane.offset == first.offset
+        assert np.array_equal(m, mask)
+
+
+def test_no_support_plane_in_too_few_collinear_or_small_clouds() -> None:
+    params = load_settings(env={}).for_perception().params
+    rng = np.random.default_rng(3)
+    none_of = [
+        rng.uniform(-0.2, 0.2, (49, 3)),  # too few points
+        np.outer(np.linspace(0, 0.3, 500), [1.0, 2.0, 3.0]) + [0, 0, 0.5],  # a line
+        # a plane, but an object's face: 10 cm across, below plane_min_extent_m
+        np.c_[rng.uniform(-0.05, 0.05, (500, 2)), np.full(500, 0.5)],
+    ]
+    for pts in none_of:
+        plane, mask = pre.support_plane(pts, params)
+        assert plane is None
+        assert mask.shape == (len(pts),) and not mask.any()
