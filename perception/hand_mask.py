@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from perception.narrow import within
+
 
 @dataclass(frozen=True, eq=False)
 class HandShape:
@@ -42,10 +44,10 @@ def near_hand(points_hand: np.ndarray, shape: HandShape, margin_m: float) -> np.
     if len(p) == 0:
         return out
     lo, hi = shape.aabb
-    cand = np.flatnonzero(np.all((p >= lo - margin_m) & (p <= hi + margin_m), axis=1))
+    cand = np.flatnonzero(within(p, lo - margin_m, hi + margin_m))
     if len(cand) == 0:
         return out
-    q = p[cand]
+    q = p.take(cand, axis=0)
     # All capsules at once, by expanding |q - a - t d|^2: one (points x capsules) matrix per
     # term instead of a pass over the points per capsule (35 of them on the O7).
     a, d = shape.seg_a, shape.seg_b - shape.seg_a
@@ -64,6 +66,7 @@ def near_hand(points_hand: np.ndarray, shape: HandShape, margin_m: float) -> np.
     hit = np.any(dist2 <= (shape.radii + margin_m) ** 2, axis=1)
     for T, h in zip(shape.box_T, shape.box_half, strict=True):
         local = (q - T[:3, 3]) @ T[:3, :3]
-        hit |= np.all(np.abs(local) <= h + margin_m, axis=1)
+        reach = h + margin_m
+        hit |= within(local, -reach, reach)
     out[cand] = hit
     return out

@@ -25,6 +25,7 @@ from perception import preprocess as pre
 from perception import segment, shape
 from perception.bvh import BVH
 from perception.hand_mask import HandShape, near_hand
+from perception.narrow import col_max, col_min, col_ptp, within
 from perception.types import (
     AABB,
     Cluster,
@@ -330,11 +331,10 @@ def perceive(
     if band is not None and len(band):
         # The plane's inlier band hides the object's lowest millimetres: grow the target into
         # band voxels that touch it and share its colour (the table's colour differs).
-        lo, hi = tvox.keys.min(axis=0) - 3, tvox.keys.max(axis=0) + 3
-        near = np.all((band.keys >= lo) & (band.keys <= hi), axis=1)
+        near = within(band.keys, col_min(tvox.keys) - 3, col_max(tvox.keys) + 3)
         if near.any():
             tvox = _reclaim(tvox, band.subset(near), radius_cells, p.region_colour_threshold)
-    extent = float(np.linalg.norm(np.ptp(tvox.hand, axis=0)))
+    extent = float(np.linalg.norm(col_ptp(tvox.hand)))
     if extent < p.min_object_extent_m:
         return _fail(
             frame,

@@ -11,6 +11,7 @@ import open3d as o3d
 
 from config.schema import PerceptionParams, WorkspaceSettings
 from drivers.types import CameraIntrinsics
+from perception.narrow import col_max, col_min
 from perception.types import Plane
 
 
@@ -143,8 +144,17 @@ class VoxelGrid:
         return self.dims[0] * self.dims[1] * self.dims[2]
 
     def keys(self, points_hand: np.ndarray) -> np.ndarray:
-        k = np.floor((points_hand - self.origin) / self.voxel_m).astype(np.int64)
-        return np.clip(k, 0, np.asarray(self.dims) - 1)
+        # Column by column (see `VoxelCloud.subset`): the same arithmetic, several times faster.
+        return np.column_stack(
+            [
+                np.clip(
+                    np.floor((points_hand[:, j] - self.origin[j]) / self.voxel_m).astype(np.int64),
+                    0,
+                    self.dims[j] - 1,
+                )
+                for j in range(3)
+            ]
+        )
 
     def flat(self, keys: np.ndarray) -> np.ndarray:
         return np.ravel_multi_index(keys.T, self.dims)
@@ -172,11 +182,13 @@ class VoxelCloud:
         ends = np.cumsum(counts)
         total = int(ends[-1]) if len(ends) else 0
         idx = np.arange(total) + np.repeat(self.offsets[keep] - (ends - counts), counts)
+        # `take`, not `a[keep]`: on numpy 2.4 an index of (V, 3) rows costs 7x as much (58 vs
+        # 8 us for 5500 rows); operations along rows of width 3 pay a per-row overhead.
         return VoxelCloud(
-            self.hand[keep],
-            self.cam[keep],
-            self.colour[keep],
-            self.keys[keep],
+            self.hand.take(keep, axis=0),
+            self.cam.take(keep, axis=0),
+            self.colour.take(keep, axis=0),
+            self.keys.take(keep, axis=0),
             self.flat[keep],
             self.pixels[idx],
             np.concatenate([[0], ends]),
@@ -193,12 +205,10 @@ def voxelize(
     """Average the points (and colours) falling in each occupied voxel of the grid."""
     flat = grid.flat(grid.keys(points_hand))
     occupied, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
-    n = counts.astype(float)[:, None]
+    n = counts.astype(float)
 
     def mean(a: np.ndarray) -> np.ndarray:
-        return (
-            np.stack([np.bincount(inverse, a[:, j], len(occupied)) for j in range(3)], axis=1) / n
-        )
+        return np.column_stack([np.bincount(inverse, a[:, j], len(occupied)) / n for j in range(3)])
 
     # A stable sort of 16-bit keys is a radix sort: a tenth of the time of int64's on a
     # frame's tens of thousands of points.
@@ -222,15 +232,17 @@ class NeighbourIndex:
         # The grid spans the keys' own box, not the workspace's from its origin: an object's
         # voxels fill a few thousand cells of a workspace grid of millions, and filling the
         # latter cost more than the lookups.
-        lo = keys.min(axis=0) if len(keys) else np.zeros(3, np.int64)
-        self.dims = (
-            tuple(int(v) for v in keys.max(axis=0) - lo + 2 * r + 1) if len(keys) else (1, 1, 1)
-        )
-        self.flat = (
-            np.ravel_multi_index((keys - lo + r).T, self.dims)
-            if len(keys)
-            else np.zeros(0, np.int64)
-        )
+        if len(keys):
+            lo = col_min(keys)
+            self.dims = tuple(int(v) for v in col_max(keys) - lo + 2 * r + 1)
+            # ravel_multi_index of keys - lo + r, column by column (`perception.narrow`).
+            d1, d2 = self.dims[1], self.dims[2]
+            self.flat = ((keys[:, 0] - (lo[0] - r)) * d1 + (keys[:, 1] - (lo[1] - r))) * d2 + (
+                keys[:, 2] - (lo[2] - r)
+            )
+        else:
+            self.dims = (1, 1, 1)
+            self.flat = np.zeros(0, np.int64)
         self.grid = np.full(int(np.prod(self.dims)), -1, dtype=np.int64)
         self.grid[self.flat] = np.arange(len(keys))
         self.radius = r

@@ -8,11 +8,18 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from perception.narrow import col_max, col_min
+
 
 def chromaticity(rgb: np.ndarray) -> np.ndarray:
     """(r, g, b) / (r + g + b): colour without the brightness that shading changes."""
-    s = rgb.sum(axis=1, keepdims=True)
-    return np.where(s > 1e-6, rgb / np.maximum(s, 1e-6), 1.0 / 3.0)
+    # Column by column (`perception.narrow`): the same arithmetic, several times faster.
+    s = rgb[:, 0] + rgb[:, 1] + rgb[:, 2]
+    dark = ~(s > 1e-6)
+    s = np.maximum(s, 1e-6)
+    out = np.column_stack([rgb[:, j] / s for j in range(3)])
+    out[dark] = 1.0 / 3.0
+    return out
 
 
 def neighbour_offsets(radius_cells: int) -> np.ndarray:
@@ -41,8 +48,8 @@ def absorb_fragments(
     small = np.flatnonzero(sizes < min_voxels)
     if len(small) == 0:
         return labels
-    lo = keys.min(axis=0) - radius_cells
-    dims = keys.max(axis=0) + radius_cells - lo + 1
+    lo = col_min(keys) - radius_cells
+    dims = col_max(keys) + radius_cells - lo + 1
     grid = np.full(int(np.prod(dims)), -1, dtype=np.int64)
     grid[np.ravel_multi_index((keys - lo).T, dims)] = np.arange(len(keys))
     offs = _offsets(max(1, radius_cells))

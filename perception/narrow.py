@@ -1,0 +1,42 @@
+"""Exact operations over the rows of narrow (N, 3) arrays (points, voxel keys, colours), done
+column by column.
+
+numpy 2.4 runs an elementwise or reducing operation along the rows of an (N, 3) array as N
+inner loops of 3 elements, and that per-row overhead is most of the cost. On 5500 points
+(a typical frame's voxels), measured in the project's venv: `p.min(axis=0)` 117 us against
+14 column by column, `np.all(c, axis=1)` 113 against 12, `p[idx]` 58 against 8 for
+`p.take(idx, axis=0)`. Each function here returns exactly what the row-wise form returns.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def rows(a: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """a[keep] for a boolean mask or an index array over a's rows."""
+    idx = np.flatnonzero(keep) if keep.dtype == bool else keep
+    return a.take(idx, axis=0)
+
+
+def col_min(a: np.ndarray) -> np.ndarray:
+    """a.min(axis=0)."""
+    return np.array([a[:, j].min() for j in range(a.shape[1])], dtype=a.dtype)
+
+
+def col_max(a: np.ndarray) -> np.ndarray:
+    """a.max(axis=0)."""
+    return np.array([a[:, j].max() for j in range(a.shape[1])], dtype=a.dtype)
+
+
+def col_ptp(a: np.ndarray) -> np.ndarray:
+    """np.ptp(a, axis=0)."""
+    return col_max(a) - col_min(a)
+
+
+def within(p: np.ndarray, lo, hi) -> np.ndarray:
+    """np.all((p >= lo) & (p <= hi), axis=1)."""
+    inside = (p[:, 0] >= lo[0]) & (p[:, 0] <= hi[0])
+    for j in range(1, p.shape[1]):
+        inside &= (p[:, j] >= lo[j]) & (p[:, j] <= hi[j])
+    return inside

@@ -1,0 +1,50 @@
+"""The column-by-column forms equal numpy's row-wise ones exactly."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from perception import narrow
+from perception.segment import chromaticity
+
+_floats = st.floats(-1e3, 1e3, allow_nan=False, width=64)
+_points = st.integers(1, 300).flatmap(lambda n: arrays(np.float64, (n, 3), elements=_floats))
+_keys = st.integers(1, 300).flatmap(
+    lambda n: arrays(np.int64, (n, 3), elements=st.integers(-(2**40), 2**40))
+)
+
+
+@settings(max_examples=100, deadline=None)
+@given(_points, _keys)
+def test_reductions_equal_numpys(p: np.ndarray, k: np.ndarray) -> None:
+    for a in (p, k):
+        for mine, theirs in (
+            (narrow.col_min(a), a.min(axis=0)),
+            (narrow.col_max(a), a.max(axis=0)),
+            (narrow.col_ptp(a), np.ptp(a, axis=0)),
+        ):
+            assert mine.dtype == theirs.dtype
+            assert np.array_equal(mine, theirs)
+
+
+@settings(max_examples=100, deadline=None)
+@given(_points, st.integers(0, 2**31 - 1))
+def test_rows_and_within_equal_numpys(p: np.ndarray, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    mask = rng.random(len(p)) < 0.5
+    idx = rng.integers(0, len(p), 2 * len(p))
+    assert np.array_equal(narrow.rows(p, mask), p[mask])
+    assert np.array_equal(narrow.rows(p, idx), p[idx])
+    lo, hi = np.sort(rng.uniform(-1e3, 1e3, (2, 3)), axis=0)
+    assert np.array_equal(narrow.within(p, lo, hi), np.all((p >= lo) & (p <= hi), axis=1))
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(1, 200).flatmap(lambda n: arrays(np.float64, (n, 3), elements=st.floats(0, 1))))
+def test_chromaticity_is_colour_over_its_sum(rgb: np.ndarray) -> None:
+    s = rgb.sum(axis=1, keepdims=True)
+    expected = np.where(s > 1e-6, rgb / np.maximum(s, 1e-6), 1.0 / 3.0)
+    assert np.array_equal(chromaticity(rgb), expected)
