@@ -678,18 +678,12 @@ def _reclaim(
         nb = index.neighbours(offs, np.arange(len(front_keys), len(front_keys) + len(free)))
         n_front = len(front_keys)
         is_front = (nb >= 0) & (nb < n_front)
-        diff = np.where(
-            is_front[..., None],
-            front_chroma[np.clip(nb, 0, n_front - 1)] - band_chroma[free][:, None, :],
-            np.inf,
-        )
-        close = np.any(
-            np.einsum(
-                "ijk,ijk->ij", np.nan_to_num(diff, posinf=9.0), np.nan_to_num(diff, posinf=9.0)
-            )
-            <= colour_threshold**2,
-            axis=1,
-        )
+        # Only the (band voxel, front neighbour) pairs: a dense (voxels x offsets x 3) array
+        # of differences cost 1-2 ms a frame, nearly all of it for pairs with no neighbour.
+        i, j = np.nonzero(is_front)
+        diff = front_chroma.take(nb[i, j], axis=0) - band_chroma.take(free[i], axis=0)
+        close = np.zeros(len(free), dtype=bool)
+        close[i[np.einsum("ij,ij->i", diff, diff) <= colour_threshold**2]] = True
         new = free[close]
         if len(new) == 0:
             break
