@@ -4,6 +4,7 @@ came from, so that a segmentation maps back onto the image."""
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -257,13 +258,17 @@ class NeighbourIndex:
         return self.grid[flat[:, None] + self.offsets(offs)[None, :]]
 
 
+@functools.cache
 def _offsets_by_distance(radius_cells: int) -> tuple[np.ndarray, np.ndarray]:
     r = radius_cells
     g = np.mgrid[-r : r + 1, -r : r + 1, -r : r + 1].reshape(3, -1).T
     d = np.sqrt(np.einsum("ij,ij->i", g, g))
     keep = (d > 0) & (d <= r + 1e-9)
     order = np.argsort(d[keep], kind="stable")
-    return g[keep][order], d[keep][order]
+    offs, dist = g[keep][order], d[keep][order]
+    offs.setflags(write=False)  # cached: shared by every call
+    dist.setflags(write=False)
+    return offs, dist
 
 
 def outlier_mask(

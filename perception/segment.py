@@ -4,6 +4,8 @@ that do not touch never merge), and seeded region growing inside a cluster on ch
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
@@ -22,12 +24,15 @@ def chromaticity(rgb: np.ndarray) -> np.ndarray:
     return out
 
 
+@functools.cache
 def neighbour_offsets(radius_cells: int) -> np.ndarray:
-    """Every offset within a sphere of radius_cells (both halves)."""
+    """Every offset within a sphere of radius_cells (both halves). Cached and read-only: the
+    pipeline asks for the same few radii a dozen times a frame."""
     half = _offsets(radius_cells)
-    return np.vstack([half, -half])
+    return _frozen(np.vstack([half, -half]))
 
 
+@functools.cache
 def _offsets(radius_cells: int) -> np.ndarray:
     """Half of the neighbourhood offsets within a sphere of radius_cells (the other half are
     their negatives: every pair is tested once)."""
@@ -36,7 +41,12 @@ def _offsets(radius_cells: int) -> np.ndarray:
     g = g[np.einsum("ij,ij->i", g, g) <= r * r + 1e-9]
     first = np.argmax(g != 0, axis=1)
     positive = g[np.arange(len(g)), first] > 0
-    return g[positive & np.any(g != 0, axis=1)]
+    return _frozen(g[positive & np.any(g != 0, axis=1)])
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
 
 
 def absorb_fragments(
@@ -117,15 +127,22 @@ def seeded_region_grow(
     region[seed] = True
     total, count = chroma[seed].copy(), 1
     frontier = np.array([seed])
+    seen = np.zeros(len(keys), dtype=bool)
+    open_ = allowed & ~region
     while len(frontier):
         nb = index.neighbours(offs, frontier).ravel()
-        cand = np.unique(nb[nb >= 0])
-        cand = cand[~region[cand] & allowed[cand]]
+        # The distinct candidates in ascending order, as np.unique gives them, by marking
+        # (a sort per round cost more than the round's other work).
+        seen[nb[nb >= 0]] = True
+        seen &= open_
+        cand = np.flatnonzero(seen)
+        seen[cand] = False
         mean = total / count
-        d = chroma[cand] - mean
+        d = chroma.take(cand, axis=0) - mean
         join = cand[np.einsum("ij,ij->i", d, d) <= colour_threshold**2]
         region[join] = True
-        total += chroma[join].sum(axis=0)
+        open_[join] = False
+        total += chroma.take(join, axis=0).sum(axis=0)
         count += len(join)
         frontier = join
     return region
