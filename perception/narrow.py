@@ -5,18 +5,13 @@ numpy 2.4 runs an elementwise or reducing operation along the rows of an (N, 3) 
 inner loops of 3 elements, and that per-row overhead is most of the cost. On 5500 points
 (a typical frame's voxels), measured in the project's venv: `p.min(axis=0)` 117 us against
 14 column by column, `np.all(c, axis=1)` 113 against 12, `p[idx]` 58 against 8 for
-`p.take(idx, axis=0)`. Each function here returns exactly what the row-wise form returns.
+`p.take(idx, axis=0)` (which the pipeline calls directly). Each function here returns exactly
+what the row-wise form returns.
 """
 
 from __future__ import annotations
 
 import numpy as np
-
-
-def rows(a: np.ndarray, keep: np.ndarray) -> np.ndarray:
-    """a[keep] for a boolean mask or an index array over a's rows."""
-    idx = np.flatnonzero(keep) if keep.dtype == bool else keep
-    return a.take(idx, axis=0)
 
 
 def col_min(a: np.ndarray) -> np.ndarray:

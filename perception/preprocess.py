@@ -145,7 +145,7 @@ class VoxelGrid:
         return self.dims[0] * self.dims[1] * self.dims[2]
 
     def keys(self, points_hand: np.ndarray) -> np.ndarray:
-        # Column by column (see `VoxelCloud.subset`): the same arithmetic, several times faster.
+        # Column by column (`perception.narrow`): the same arithmetic, several times faster.
         return np.column_stack(
             [
                 np.clip(

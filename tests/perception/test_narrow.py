@@ -32,12 +32,8 @@ def test_reductions_equal_numpys(p: np.ndarray, k: np.ndarray) -> None:
 
 @settings(max_examples=100, deadline=None)
 @given(_points, st.integers(0, 2**31 - 1))
-def test_rows_and_within_equal_numpys(p: np.ndarray, seed: int) -> None:
+def test_within_equals_numpys(p: np.ndarray, seed: int) -> None:
     rng = np.random.default_rng(seed)
-    mask = rng.random(len(p)) < 0.5
-    idx = rng.integers(0, len(p), 2 * len(p))
-    assert np.array_equal(narrow.rows(p, mask), p[mask])
-    assert np.array_equal(narrow.rows(p, idx), p[idx])
     lo, hi = np.sort(rng.uniform(-1e3, 1e3, (2, 3)), axis=0)
     assert np.array_equal(narrow.within(p, lo, hi), np.all((p >= lo) & (p <= hi), axis=1))
 
