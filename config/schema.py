@@ -122,6 +122,10 @@ class CameraSettings:
             yield f"mounts.{extra[0]}", f"unknown placement (known: {', '.join(CAMERA_MOUNTS)})"
 
 
+# RANSAC's score matrix (sample points x candidate planes) at most this many doubles: 80 MB.
+_MAX_PLANE_SCORE_CELLS = 10_000_000
+
+
 @dataclass(frozen=True)
 class PerceptionParams:
     bilateral_kernel_px: int = field(metadata=bounds(ge=1, le=15))
@@ -156,6 +160,14 @@ class PerceptionParams:
     def check(self) -> Problems:
         if self.bilateral_kernel_px % 2 == 0:
             yield "bilateral_kernel_px", f"must be odd, got {self.bilateral_kernel_px}"
+        score_cells = self.plane_score_points * self.plane_iterations
+        if score_cells > _MAX_PLANE_SCORE_CELLS:
+            yield (
+                "plane_score_points",
+                f"times plane_iterations is {score_cells}, more than {_MAX_PLANE_SCORE_CELLS}: "
+                "RANSAC scores every candidate on every sample point in one matrix "
+                f"({score_cells * 8 / 1e6:.0f} MB a frame)",
+            )
         if self.max_object_extent_m <= self.min_object_extent_m:
             yield "max_object_extent_m", "must exceed min_object_extent_m"
 

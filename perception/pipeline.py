@@ -688,7 +688,8 @@ def _reclaim(
         if len(new) == 0:
             break
         taken[new] = True
-        # A reclaimed voxel carries the colour of the target voxel it joined (no drift).
+        # A reclaimed voxel carries the colour of a target voxel next to it (the first one
+        # found, not necessarily the one it matched), not its own: the colour cannot drift.
         j = np.argmax(np.where(is_front[close], 1, 0), axis=1)
         front_keys = band.keys[new]
         front_chroma = front_chroma[np.clip(nb[close], 0, n_front - 1)[np.arange(len(new)), j]]

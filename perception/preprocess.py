@@ -302,10 +302,10 @@ def support_plane(
     `plane_iterations` planes through seeded random triples of points, each scored by its
     inliers (within `plane_distance_m`) among `plane_score_points` seeded sample points (the
     table is most of the cloud, so a sample ranks the candidates as all the points would);
-    the best is refitted by least squares to its inliers among all the points, twice. One
-    thread and a seeded generator: the same cloud gives the same plane on any machine and
-    under any load (open3d's threaded RANSAC did not under load, and a seeded trial could
-    then end differently from run to run)."""
+    the best is refitted by least squares to its inliers among all the points, twice. No
+    threads of its own and a seeded generator: the same cloud gives the same plane however
+    loaded the machine is, for one build of numpy and its BLAS (open3d's threaded RANSAC did
+    not under load, and a seeded trial could then end differently from run to run)."""
     pts = np.asarray(points_cam, dtype=float)
     none = np.zeros(len(pts), dtype=bool)
     if len(pts) < 50:

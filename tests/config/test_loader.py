@@ -63,6 +63,11 @@ def test_package_views_carry_only_their_settings() -> None:
         ("[perception]\nbvh_leaf_size = 2.5\n", "perception.bvh_leaf_size", "integer"),
         ("[perception]\nbvh_leaf_size = true\n", "perception.bvh_leaf_size", "integer"),
         ("[perception]\nbilateral_kernel_px = 4\n", "perception.bilateral_kernel_px", "odd"),
+        (
+            "[perception]\nplane_score_points = 200000\n",
+            "perception.plane_score_points",
+            "times plane_iterations",
+        ),
         ("[workspace]\ncrop_min_m = [0.0, 0.0]\n", "workspace.crop_min_m", "3 elements"),
         ("[workspace]\ncrop_min_m = [0.0, 'a', 0.0]\n", "workspace.crop_min_m[1]", "number"),
         (

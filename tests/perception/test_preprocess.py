@@ -297,7 +297,8 @@ def test_the_support_plane_is_found_through_objects_and_noise(
 
 def test_the_support_plane_is_the_same_under_concurrent_load() -> None:
     """The same cloud gives the same plane and mask, bit for bit, however many copies run at
-    once (open3d's threaded RANSAC did not, so a seeded trial could end differently)."""
+    once. A guard against a threaded RANSAC coming back: open3d's `segment_plane` failed this
+    test, and a seeded trial could then end differently."""
     from concurrent.futures import ThreadPoolExecutor
 
     params = load_settings(env={}).for_perception().params
@@ -324,6 +325,8 @@ def test_no_support_plane_in_too_few_collinear_or_small_clouds() -> None:
         np.outer(np.linspace(0, 0.3, 500), [1.0, 2.0, 3.0]) + [0, 0, 0.5],  # a line
         # a plane, but an object's face: 10 cm across, below plane_min_extent_m
         np.c_[rng.uniform(-0.05, 0.05, (500, 2)), np.full(500, 0.5)],
+        # scattered points: no plane holds 50 of them within plane_distance_m
+        rng.uniform(-0.5, 0.5, (300, 3)),
     ]
     for pts in none_of:
         plane, mask = pre.support_plane(pts, params)
