@@ -35,3 +35,11 @@ def within(p: np.ndarray, lo, hi) -> np.ndarray:
     for j in range(1, p.shape[1]):
         inside &= (p[:, j] >= lo[j]) & (p[:, j] <= hi[j])
     return inside
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.cross(a, b) over the last axis (3-vectors or rows of them): np.cross costs tens of
+    microseconds a call in its argument handling."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)

@@ -12,7 +12,7 @@ import open3d as o3d
 
 from config.schema import PerceptionParams, WorkspaceSettings
 from drivers.types import CameraIntrinsics
-from perception.narrow import col_max, col_min
+from perception.narrow import col_max, col_min, cross
 from perception.types import Plane
 
 
@@ -326,20 +326,13 @@ def support_plane(
     if d < 0:  # orient the normal toward the camera (the origin): the free side
         n, d = -n, -d
     # In-plane extent: project onto two axes spanning the plane.
-    a = _cross3(n, np.array([1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0]))
+    a = cross(n, np.array([1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0]))
     a /= np.linalg.norm(a)
     inl = pts.take(np.flatnonzero(mask), axis=0)
-    span = max(np.ptp(inl @ a), np.ptp(inl @ _cross3(n, a)))
+    span = max(np.ptp(inl @ a), np.ptp(inl @ cross(n, a)))
     if span < params.plane_min_extent_m:
         return None, none
     return Plane(n, float(d), int(np.count_nonzero(mask))), mask
-
-
-def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    # np.cross costs 30-60 us a call in its argument handling, more than this whole function.
-    return np.array(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
 
 
 _PLANE_REFITS = 2
@@ -353,14 +346,7 @@ def _ransac_plane(
     m = len(pts)
     triples = rng.integers(0, m, size=(iterations, 3))
     a = pts[triples[:, 0]]
-    u, v = pts[triples[:, 1]] - a, pts[triples[:, 2]] - a
-    normals = np.column_stack(
-        [
-            u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1],
-            u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2],
-            u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0],
-        ]
-    )
+    normals = cross(pts[triples[:, 1]] - a, pts[triples[:, 2]] - a)
     length = np.sqrt(np.einsum("ij,ij->i", normals, normals))
     # A triple spanning less than about a square millimetre defines no plane.
     ok = length > 1e-6

@@ -26,6 +26,7 @@ from typing import TypeVar
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
+from perception.narrow import cross
 from perception.types import AABB, Primitive
 
 _State = TypeVar("_State")
@@ -440,14 +441,7 @@ def _canonical_frame(c0: np.ndarray, c1: np.ndarray) -> np.ndarray:
     c0 = _positive_largest(_unit(c0))
     c1 = c1 - (c1 @ c0) * c0  # re-orthogonalise: callers pass nearly orthogonal vectors
     c1 = _positive_largest(_unit(c1))
-    return np.column_stack([c0, c1, _cross(c0, c1)])
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b over the last axis; np.cross costs tens of microseconds a call on 3-vectors."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+    return np.column_stack([c0, c1, cross(c0, c1)])
 
 
 def _perp_basis(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -499,7 +493,7 @@ def _smallest_eigenvectors(cov: np.ndarray) -> np.ndarray:
     lam = q + 2.0 * s * np.cos(np.arccos(r) / 3.0 + 2.0 * np.pi / 3.0)
     m = cov - lam[:, None, None] * np.eye(3)
     crosses = np.stack(
-        [_cross(m[:, 0], m[:, 1]), _cross(m[:, 0], m[:, 2]), _cross(m[:, 1], m[:, 2])],
+        [cross(m[:, 0], m[:, 1]), cross(m[:, 0], m[:, 2]), cross(m[:, 1], m[:, 2])],
         axis=1,
     )
     norms = np.linalg.norm(crosses, axis=2)
@@ -1100,7 +1094,7 @@ def _refine_box_axes(
                 on = inside & (np.abs(local[:, k] - end) <= cfg.band)
                 if on.sum() >= cfg.min_face:
                     pts, e = pc[on], axes[:, k]
-                    blocks.append((_cross(np.broadcast_to(e, pts.shape), pts), -(pts @ e)))
+                    blocks.append((cross(np.broadcast_to(e, pts.shape), pts), -(pts @ e)))
         if not blocks:
             break
         rows = sum(len(b) for _, b in blocks)
@@ -1160,7 +1154,7 @@ def _fit_box_with_up(
     ranked = []
     for d in _rectangle_directions(q, cfg.area_slack):  # least area first
         e1 = d[0] * u + d[1] * w
-        axes = np.column_stack([e1, _cross(up, e1), up])
+        axes = np.column_stack([e1, cross(up, e1), up])
         ranked.append((_quick_box_rms(sub, axes), axes))
     # The least RMS, or the least area among RMS ties: on a single face every rectangle's
     # box fits as well, and only the footprint's area tells the face's own orientation.
@@ -1169,7 +1163,7 @@ def _fit_box_with_up(
     axes = _refine_box_axes(pc, axes, up if up_is_known else None, cfg)
     # The same cloud gives the same frame: column 0's largest component positive.
     e1, e3 = _positive_largest(axes[:, 0]), axes[:, 2]
-    return _box_primitive(p, np.column_stack([e1, _cross(e3, e1), e3]), cfg)
+    return _box_primitive(p, np.column_stack([e1, cross(e3, e1), e3]), cfg)
 
 
 # --------------------------------------------------------------------------------------------

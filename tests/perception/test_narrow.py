@@ -57,3 +57,11 @@ def test_chromaticity_is_colour_over_its_sum(rgb: np.ndarray) -> None:
     s = rgb.sum(axis=1, keepdims=True)
     expected = np.where(s > 1e-6, rgb / np.maximum(s, 1e-6), 1.0 / 3.0)
     assert np.array_equal(chromaticity(rgb), expected)
+
+
+@settings(max_examples=100, deadline=None)
+@given(_points, _points)
+def test_cross_equals_numpys(a: np.ndarray, b: np.ndarray) -> None:
+    b = np.resize(b, a.shape)
+    assert np.array_equal(narrow.cross(a, b), np.cross(a, b), equal_nan=True)
+    assert np.array_equal(narrow.cross(a[0], b[0]), np.cross(a[0], b[0]), equal_nan=True)
