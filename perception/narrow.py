@@ -31,9 +31,14 @@ def col_ptp(a: np.ndarray) -> np.ndarray:
 
 def within(p: np.ndarray, lo, hi) -> np.ndarray:
     """np.all((p >= lo) & (p <= hi), axis=1)."""
-    inside = (p[:, 0] >= lo[0]) & (p[:, 0] <= hi[0])
-    for j in range(1, p.shape[1]):
-        inside &= (p[:, j] >= lo[j]) & (p[:, j] <= hi[j])
+    return within_columns([p[:, j] for j in range(p.shape[1])], lo, hi)
+
+
+def within_columns(columns, lo, hi) -> np.ndarray:
+    """`within` of the points whose coordinates are the arrays `columns`."""
+    inside = (columns[0] >= lo[0]) & (columns[0] <= hi[0])
+    for j in range(1, len(columns)):
+        inside &= (columns[j] >= lo[j]) & (columns[j] <= hi[j])
     return inside
 
 

@@ -12,7 +12,7 @@ import open3d as o3d
 
 from config.schema import PerceptionParams, WorkspaceSettings
 from drivers.types import CameraIntrinsics
-from perception.narrow import col_max, col_min, cross
+from perception.narrow import col_max, col_min, cross, within_columns
 from perception.types import Plane
 
 
@@ -118,9 +118,7 @@ def deproject_in_box(
     x, y, z, pix = _deprojected(sampled, k, v0, u0, stride)
     R, t = hand_T_cam[:3, :3], hand_T_cam[:3, 3]
     hand = [R[i, 0] * x + R[i, 1] * y + R[i, 2] * z + t[i] for i in range(3)]
-    inside = (hand[0] >= lo[0]) & (hand[0] <= hi[0])
-    inside &= (hand[1] >= lo[1]) & (hand[1] <= hi[1])
-    inside &= (hand[2] >= lo[2]) & (hand[2] <= hi[2])
+    inside = within_columns(hand, lo, hi)
     pts_cam = np.column_stack([x[inside], y[inside], z[inside]])
     pts_hand = np.column_stack([c[inside] for c in hand])
     return pts_cam, pts_hand, pix[inside]
