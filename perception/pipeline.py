@@ -273,9 +273,11 @@ def perceive(
         band = vox.subset(~above & (dist > -p.plane_distance_m))
         vox = vox.subset(above & ~on_plane)
     clock.lap("support_plane")
-    vox = vox.subset(
-        pre.outlier_mask(vox, p.outlier_neighbours, p.outlier_std_ratio, p.outlier_radius_cells)
-    )
+    kept = pre.outlier_mask(vox, p.outlier_neighbours, p.outlier_std_ratio, p.outlier_radius_cells)
+    # The statistic also takes thin parts for outliers (a post or a leg one or two voxels
+    # across has few neighbours): kept aside, they still tell which pieces they joined.
+    shaved = vox.subset(~kept)
+    vox = vox.subset(kept)
     clock.lap("outliers")
     if len(vox) == 0:
         return _fail(
@@ -312,7 +314,7 @@ def perceive(
     )
     members = _absorb_fragments(members, cluster, vox.keys, radius_cells, p.min_object_points)
     members = _merge_smooth_pieces(members, cluster, vox, radius_cells, p)
-    members = _join_split_pieces(members, geo, vox, radius_cells, p)
+    members = _join_split_pieces(members, geo, vox, radius_cells, p, shaved)
     seen_through = _SeenThrough(depth, roi, k, hand_T_cam, p.seen_through_tolerance_m)
     members = _join_occluded_pieces(members, geo, vox, seen_through, p)
     rest = segment.components(vox.keys, radius_cells, allowed=~members)
@@ -869,15 +871,22 @@ def _merge_smooth_pieces(
 
 
 def _join_split_pieces(
-    members: np.ndarray, geo: np.ndarray, vox: pre.VoxelCloud, radius_cells: int, p
+    members: np.ndarray,
+    geo: np.ndarray,
+    vox: pre.VoxelCloud,
+    radius_cells: int,
+    p,
+    shaved: pre.VoxelCloud | None = None,
 ) -> np.ndarray:
-    """Join to the target the other spatial clusters that come within `split_gap_m` of it in
-    its colour: pieces of the same object that a gap split off (a depth edge the bilateral
-    filter pulled open where a face is seen edge-on, a strip the hand mask cut out next to a
-    finger). Each piece joins as far as the colour test takes it from its voxel nearest the
-    target, as long as the whole stays within the largest object size; a second round takes
-    the pieces beyond those. Touching objects of other colours stay apart, as in the target's
-    own cluster."""
+    """Join to the target the other spatial clusters in its colour that come within
+    `split_gap_m` of it, directly or in hops of at most that through the voxels of its colour
+    that the outlier stage shaved off (`shaved`): pieces of the same object that a gap split
+    off (a depth edge the bilateral filter pulled open where a face is seen edge-on, a strip
+    the hand mask cut out next to a finger, a post or a leg too thin for the camera and the
+    outlier statistic, its few voxels left scattered). Each piece joins as far as the colour
+    test takes it from its voxel nearest the target, as long as the whole stays within the
+    largest object size; a second round takes the pieces beyond those. Touching objects of
+    other colours stay apart, as in the target's own cluster."""
     from scipy.spatial import cKDTree
 
     if p.split_gap_m <= 0 or not members.any():
@@ -885,12 +894,19 @@ def _join_split_pieces(
     chroma = segment.chromaticity(vox.colour)
     ref = chroma[members].mean(axis=0)
     out = members.copy()
+    bridge: np.ndarray | None = None
     for _ in range(2):
         own = np.isin(geo, np.unique(geo[out]))
         idx = np.flatnonzero(~own)
         if len(idx) == 0:
             break
-        d, _ = cKDTree(vox.hand[out]).query(vox.hand[idx], distance_upper_bound=p.split_gap_m)
+        if bridge is None:
+            bridge = _bridged_clusters(geo, vox, shaved, ref, p)
+        tree = cKDTree(vox.hand[out])
+        d, _ = tree.query(vox.hand[idx], distance_upper_bound=p.split_gap_m)
+        linked = ~np.isfinite(d) & np.isin(bridge[idx], np.unique(bridge[out]))
+        if linked.any():
+            d[linked] = tree.query(vox.hand[idx[linked]])[0]
         near, d = idx[np.isfinite(d)], d[np.isfinite(d)]
         same = np.linalg.norm(chroma[near] - ref, axis=1) <= p.region_colour_threshold
         near, d = near[same], d[same]
@@ -907,6 +923,38 @@ def _join_split_pieces(
             out, changed = grown, True
         if not changed:
             break
+    return out
+
+
+def _bridged_clusters(
+    geo: np.ndarray, vox: pre.VoxelCloud, shaved: pre.VoxelCloud | None, ref: np.ndarray, p
+) -> np.ndarray:
+    """Per voxel, a label shared by the spatial clusters that shaved voxels of the target's
+    chromaticity (`ref`, within `region_colour_threshold`) chain together, each hop (shaved
+    to shaved, shaved to a cluster's voxel) at most `split_gap_m`; -1 outside any cluster.
+    Without such voxels each cluster is its own."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    n_geo = int(geo.max()) + 1 if len(geo) else 0
+    out = np.full(len(geo), -1, dtype=np.int64)
+    if shaved is None or len(shaved) == 0 or n_geo == 0:
+        out[geo >= 0] = geo[geo >= 0]
+        return out
+    same = np.linalg.norm(segment.chromaticity(shaved.colour) - ref, axis=1)
+    stones = shaved.hand[same <= p.region_colour_threshold]
+    gap = p.split_gap_m
+    # Nodes: the clusters 0..n_geo-1, then the stones.
+    pairs = cKDTree(stones).query_pairs(gap, output_type="ndarray") + n_geo
+    near = cKDTree(vox.hand).query_ball_point(stones, gap)
+    hops = [(n_geo + s, lab) for s, hit in enumerate(near) for lab in set(geo[hit].tolist())]
+    hops = [h for h in hops if h[1] >= 0]
+    edges = np.concatenate([pairs.reshape(-1, 2), np.array(hops, dtype=np.int64).reshape(-1, 2)])
+    n = n_geo + len(stones)
+    graph = coo_matrix((np.ones(len(edges), np.int8), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    _, comp = connected_components(graph, directed=False)
+    out[geo >= 0] = comp[geo[geo >= 0]]
     return out
 
 

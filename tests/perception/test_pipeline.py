@@ -156,6 +156,29 @@ def test_an_object_split_by_a_narrow_gap_is_one_target(
     assert score(result, shot, shot.truth["objects"][0]["label"]).iou >= 0.95
 
 
+# Objects whose parts are joined by thin posts, seen through the noise model: random_urdfs/642
+# (a chair-like mesh, seed 0 of the extended set) and the duck (its neck, the perception
+# benchmark's noisy front frame). The camera barely sees the thin parts, and the outlier
+# statistic shaves off most of what it sees, so the object fell apart into pieces 12-16 mm
+# apart: the seed's piece was the target (IoU 0.28 and 0.25) and the rest an obstacle the
+# planner kept the fingers off. The shaved voxels still chain the pieces together.
+@pytest.mark.parametrize("obj", ["random_urdfs/642/642.obj@0.00872", "duck_vhacd.urdf"])
+def test_an_object_whose_thin_parts_the_outlier_stage_shaves_is_one_target(settings, obj) -> None:
+    from service.eval.trial import TrialSpec, build_trial_world
+
+    if obj.startswith("random_urdfs"):
+        spec = TrialSpec(obj, "front", offset_range_m=0.01, yaw_range_deg=180.0, seed=0)
+        world, _, _ = build_trial_world(settings, spec, "egl")
+    else:
+        world, _ = build_scene(settings, SceneRequest(objects=(obj,)), "egl")
+    with world:
+        shot = snapshot.take(world, "front", noise=True, seed=0)
+    result = run(settings, shot)
+    assert result.scene.found, result.scene.reason
+    assert score(result, shot, shot.truth["objects"][0]["label"]).iou >= 0.95
+    assert not result.scene.obstacles
+
+
 def test_objects_of_one_colour_apart_are_not_joined(settings) -> None:
     """Joining pieces across a gap stops at `split_gap_m`: two cubes of one colour 2.5 cm
     apart stay two objects."""
