@@ -334,6 +334,7 @@ def perceive(
         # The plane's inlier band hides the object's lowest millimetres: grow the target into
         # band voxels that touch it and share its colour (the table's colour differs).
         near = within(band.keys, col_min(tvox.keys) - 3, col_max(tvox.keys) + 3)
+        near[near] = _under_target(band.cam[near], tvox.cam, plane.normal, p.voxel_size_m)
         if near.any():
             tvox = _reclaim(tvox, band.subset(near), radius_cells, p.region_colour_threshold)
     extent = float(np.linalg.norm(col_ptp(tvox.hand)))
@@ -658,6 +659,25 @@ def _round_if_extended(prim, points: np.ndarray, up: np.ndarray):
     if prim.dims["size_observed"][vertical] > 0:
         return prim
     return _as_cylinder_if_round(prim, points, vertical)
+
+
+def _under_target(
+    points: np.ndarray, target: np.ndarray, normal: np.ndarray, voxel_m: float
+) -> np.ndarray:
+    """Which points lie under the target's footprint: within 1.5 voxels, across the support's
+    normal, of one of its points. The object's foot in the plane's band lies under its walls;
+    the table around it does not, however alike their colours (random_urdfs/133, a tan bar on
+    the brown table, took a skirt of table 2-3 cm wide around its foot)."""
+    from scipy.spatial import cKDTree
+
+    if len(points) == 0 or len(target) == 0:
+        return np.zeros(len(points), dtype=bool)
+    u, w = shape._perp_basis(np.asarray(normal, dtype=float))
+    flat = np.column_stack([target @ u, target @ w])
+    d, _ = cKDTree(flat).query(
+        np.column_stack([points @ u, points @ w]), distance_upper_bound=1.5 * voxel_m
+    )
+    return np.isfinite(d)
 
 
 def _reclaim(

@@ -179,6 +179,27 @@ def test_an_object_whose_thin_parts_the_outlier_stage_shaves_is_one_target(setti
     assert not result.scene.obstacles
 
 
+def test_the_table_around_an_objects_foot_is_not_reclaimed_however_alike_its_colour(
+    settings,
+) -> None:
+    """random_urdfs/133, a tan bar stood on end on the brown table (seed 0 of the extended
+    set): the reclaim of the plane's band took a skirt of table 2-3 cm wide around its foot
+    (precision 0.82, and no primitive fitted the bar). Only band voxels under its walls join."""
+    from service.eval.trial import TrialSpec, build_trial_world
+
+    spec = TrialSpec(
+        "random_urdfs/133/133.urdf^-y", "front", offset_range_m=0.01, yaw_range_deg=180.0, seed=0
+    )
+    world, _, _ = build_trial_world(settings, spec, "egl")
+    with world:
+        shot = snapshot.take(world, "front", noise=True, seed=0)
+    result = run(settings, shot)
+    assert result.scene.found, result.scene.reason
+    s = score(result, shot, shot.truth["objects"][0]["label"])
+    assert s.precision >= 0.88 and s.recall >= 0.95, s
+    assert result.scene.target.primitive_hand.kind == "box"
+
+
 def test_objects_of_one_colour_apart_are_not_joined(settings) -> None:
     """Joining pieces across a gap stops at `split_gap_m`: two cubes of one colour 2.5 cm
     apart stay two objects."""
