@@ -966,11 +966,12 @@ def _bridged_clusters(
     stones = shaved.hand[same <= p.region_colour_threshold]
     gap = p.split_gap_m
     # Nodes: the clusters 0..n_geo-1, then the stones.
-    pairs = cKDTree(stones).query_pairs(gap, output_type="ndarray") + n_geo
-    near = cKDTree(vox.hand).query_ball_point(stones, gap)
-    hops = [(n_geo + s, lab) for s, hit in enumerate(near) for lab in set(geo[hit].tolist())]
-    hops = [h for h in hops if h[1] >= 0]
-    edges = np.concatenate([pairs.reshape(-1, 2), np.array(hops, dtype=np.int64).reshape(-1, 2)])
+    stone_tree = cKDTree(stones)
+    pairs = stone_tree.query_pairs(gap, output_type="ndarray") + n_geo
+    near = stone_tree.sparse_distance_matrix(cKDTree(vox.hand), gap, output_type="ndarray")
+    labels = geo[near["j"]]
+    hops = np.column_stack([n_geo + near["i"][labels >= 0], labels[labels >= 0]])
+    edges = np.concatenate([pairs.reshape(-1, 2), hops.astype(np.int64).reshape(-1, 2)])
     n = n_geo + len(stones)
     graph = coo_matrix((np.ones(len(edges), np.int8), (edges[:, 0], edges[:, 1])), shape=(n, n))
     _, comp = connected_components(graph, directed=False)
