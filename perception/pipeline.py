@@ -667,7 +667,9 @@ def _under_target(
     """Which points lie under the target's footprint: within 1.5 voxels, across the support's
     normal, of one of its points. The object's foot in the plane's band lies under its walls;
     the table around it does not, however alike their colours (random_urdfs/133, a tan bar on
-    the brown table, took a skirt of table 2-3 cm wide around its foot)."""
+    the brown table, took a skirt of table 2-3 cm wide around its foot). A foot that reaches
+    out beyond everything above the band (a base plate under 4 mm thick, a glass's foot) is
+    left out with the table."""
     from scipy.spatial import cKDTree
 
     if len(points) == 0 or len(target) == 0:
@@ -973,6 +975,11 @@ def _bridged_clusters(
     hops = np.column_stack([n_geo + near["i"][labels >= 0], labels[labels >= 0]])
     edges = np.concatenate([pairs.reshape(-1, 2), hops.astype(np.int64).reshape(-1, 2)])
     n = n_geo + len(stones)
+    # A stone meets a cluster once per voxel of it within the gap: one edge each. Repeated
+    # entries would be summed in the int8 weights and wrap (scipy 1.17 still keeps such an
+    # entry as an edge, but that is its internals, not its contract).
+    edges = np.unique(edges[:, 0] * n + edges[:, 1])
+    edges = np.column_stack([edges // n, edges % n])
     graph = coo_matrix((np.ones(len(edges), np.int8), (edges[:, 0], edges[:, 1])), shape=(n, n))
     _, comp = connected_components(graph, directed=False)
     out[geo >= 0] = comp[geo[geo >= 0]]

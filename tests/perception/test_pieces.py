@@ -15,7 +15,7 @@ from perception.pipeline import _bridged_clusters
 PARAMS = load_settings(env={}).for_perception().params
 ORANGE = np.array([0.8, 0.3, 0.1])
 BLUE = np.array([0.1, 0.3, 0.8])
-REF = segment.chromaticity(ORANGE[None, :])[0]  # the target's chromaticity
+ORANGE_REF = segment.chromaticity(ORANGE[None, :])[0]  # the target's chromaticity
 
 
 def cloud(points: np.ndarray, colour: np.ndarray) -> pre.VoxelCloud:
@@ -49,7 +49,7 @@ def test_pieces_are_linked_exactly_when_every_hop_is_within_the_gap(length, cuts
     vox, geo = two_pieces(length)
     xs = np.sort(np.asarray(cuts, dtype=float)) * length
     stones = np.column_stack([xs, np.zeros(len(xs)), np.zeros(len(xs))])
-    labels = _bridged_clusters(geo, vox, cloud(stones, ORANGE), REF, PARAMS)
+    labels = _bridged_clusters(geo, vox, cloud(stones, ORANGE), ORANGE_REF, PARAMS)
     # The stones lie on the line y = 0 through both pieces' nearest voxels: the chain's hops
     # are the gaps between consecutive x along it.
     hops = np.diff(np.concatenate([[0.0], xs, [length]]))
@@ -61,12 +61,35 @@ def test_pieces_are_linked_exactly_when_every_hop_is_within_the_gap(length, cuts
     assert len(set(labels[:5])) == 1 and len(set(labels[5:])) == 1
 
 
+@settings(max_examples=40, deadline=None)
+@given(spacing=st.floats(0.006, 0.018), hops=st.integers(2, 8))
+def test_evenly_spaced_stones_link_when_their_spacing_is_within_the_gap(spacing, hops) -> None:
+    gap = PARAMS.split_gap_m
+    if abs(spacing - gap) < 1e-6:
+        return
+    vox, geo = two_pieces(hops * spacing)
+    xs = np.arange(1, hops) * spacing
+    stones = np.column_stack([xs, np.zeros(len(xs)), np.zeros(len(xs))])
+    labels = _bridged_clusters(geo, vox, cloud(stones, ORANGE), ORANGE_REF, PARAMS)
+    assert (labels[0] == labels[5]) == (spacing <= gap)
+
+
+def test_the_gap_is_a_closed_bound() -> None:
+    """Hops a tenth of a millimetre inside the gap link; as far outside, they do not."""
+    gap = PARAMS.split_gap_m
+    for spacing, linked in ((gap - 1e-4, True), (gap + 1e-4, False)):
+        vox, geo = two_pieces(3 * spacing)
+        stones = np.array([[spacing, 0.0, 0.0], [2 * spacing, 0.0, 0.0]])
+        labels = _bridged_clusters(geo, vox, cloud(stones, ORANGE), ORANGE_REF, PARAMS)
+        assert (labels[0] == labels[5]) == linked, spacing
+
+
 def test_stones_of_another_colour_do_not_link() -> None:
     vox, geo = two_pieces(0.04)
     xs = np.arange(1, 8) * 0.005
     stones = np.column_stack([xs, np.zeros(len(xs)), np.zeros(len(xs))])
-    orange = _bridged_clusters(geo, vox, cloud(stones, ORANGE), REF, PARAMS)
-    blue = _bridged_clusters(geo, vox, cloud(stones, BLUE), REF, PARAMS)
+    orange = _bridged_clusters(geo, vox, cloud(stones, ORANGE), ORANGE_REF, PARAMS)
+    blue = _bridged_clusters(geo, vox, cloud(stones, BLUE), ORANGE_REF, PARAMS)
     assert orange[0] == orange[5]
     assert blue[0] != blue[5]
 
@@ -75,7 +98,7 @@ def test_without_shaved_voxels_each_cluster_is_its_own() -> None:
     vox, geo = two_pieces(0.005)  # near, but linking by distance is the caller's rule
     geo = geo.copy()
     geo[2] = -1
-    labels = _bridged_clusters(geo, vox, None, REF, PARAMS)
+    labels = _bridged_clusters(geo, vox, None, ORANGE_REF, PARAMS)
     assert labels[2] == -1
     assert labels[0] != labels[5]
     assert len(set(labels[[0, 1, 3, 4]])) == 1

@@ -200,16 +200,17 @@ def test_the_table_around_an_objects_foot_is_not_reclaimed_however_alike_its_col
     assert result.scene.target.primitive_hand.kind == "box"
 
 
-def test_objects_of_one_colour_apart_are_not_joined(settings) -> None:
+@pytest.mark.parametrize("noise", [False, True])
+def test_objects_of_one_colour_apart_are_not_joined(settings, noise: bool) -> None:
     """Joining pieces across a gap stops at `split_gap_m`: two cubes of one colour 2.5 cm
-    apart stay two objects."""
+    apart stay two objects, with the noise model's shaved voxels between them too."""
     from sim.objects import resolve
 
     world, _ = build_scene(settings, SceneRequest(objects=("cube",)), "tiny")
     with world:
         world.add_object(resolve("cube"), (0.0, -0.075))  # 5 cm cubes: a 2.5 cm gap
         world.step(300)
-        shot = snapshot.take(world, "fixed")
+        shot = snapshot.take(world, "fixed", noise=noise, seed=0)
     assert settings.perception.split_gap_m < 0.025
     result = run(settings, shot)
     assert result.scene.found
