@@ -156,6 +156,17 @@ def test_an_object_split_by_a_narrow_gap_is_one_target(
     assert score(result, shot, shot.truth["objects"][0]["label"]).iou >= 0.95
 
 
+def extended_first_frame(settings, obj: str):
+    """The first frame of the extended set's trial of `obj` on seed 0: its layout, the front
+    camera, the noise model on."""
+    from service.eval.trial import TrialSpec, build_trial_world
+
+    spec = TrialSpec(obj, "front", offset_range_m=0.01, yaw_range_deg=180.0, seed=0)
+    world, _, _ = build_trial_world(settings, spec, "egl")
+    with world:
+        return snapshot.take(world, "front", noise=True, seed=0)
+
+
 # Objects whose parts are joined by thin posts, seen through the noise model: random_urdfs/642
 # (a chair-like mesh, seed 0 of the extended set) and the duck (its neck, the perception
 # benchmark's noisy front frame). The camera barely sees the thin parts, and the outlier
@@ -164,15 +175,12 @@ def test_an_object_split_by_a_narrow_gap_is_one_target(
 # planner kept the fingers off. The shaved voxels still chain the pieces together.
 @pytest.mark.parametrize("obj", ["random_urdfs/642/642.obj@0.00872", "duck_vhacd.urdf"])
 def test_an_object_whose_thin_parts_the_outlier_stage_shaves_is_one_target(settings, obj) -> None:
-    from service.eval.trial import TrialSpec, build_trial_world
-
     if obj.startswith("random_urdfs"):
-        spec = TrialSpec(obj, "front", offset_range_m=0.01, yaw_range_deg=180.0, seed=0)
-        world, _, _ = build_trial_world(settings, spec, "egl")
+        shot = extended_first_frame(settings, obj)
     else:
         world, _ = build_scene(settings, SceneRequest(objects=(obj,)), "egl")
-    with world:
-        shot = snapshot.take(world, "front", noise=True, seed=0)
+        with world:
+            shot = snapshot.take(world, "front", noise=True, seed=0)
     result = run(settings, shot)
     assert result.scene.found, result.scene.reason
     assert score(result, shot, shot.truth["objects"][0]["label"]).iou >= 0.95
@@ -185,14 +193,7 @@ def test_the_table_around_an_objects_foot_is_not_reclaimed_however_alike_its_col
     """random_urdfs/133, a tan bar stood on end on the brown table (seed 0 of the extended
     set): the reclaim of the plane's band took a skirt of table 2-3 cm wide around its foot
     (precision 0.82, and no primitive fitted the bar). Only band voxels under its walls join."""
-    from service.eval.trial import TrialSpec, build_trial_world
-
-    spec = TrialSpec(
-        "random_urdfs/133/133.urdf^-y", "front", offset_range_m=0.01, yaw_range_deg=180.0, seed=0
-    )
-    world, _, _ = build_trial_world(settings, spec, "egl")
-    with world:
-        shot = snapshot.take(world, "front", noise=True, seed=0)
+    shot = extended_first_frame(settings, "random_urdfs/133/133.urdf^-y")
     result = run(settings, shot)
     assert result.scene.found, result.scene.reason
     s = score(result, shot, shot.truth["objects"][0]["label"])
