@@ -540,9 +540,22 @@ class _SeenThrough:
             int((valid & (d < z - self._tol)).sum()),
         )
 
+    def beyond(self, points_hand: np.ndarray) -> np.ndarray:
+        """Where the camera's view went past the points it saw through: per such point, the
+        surface its pixel's reading lies on, in the hand frame (M, 3)."""
+        pc, d, z = self._project(points_hand)
+        through = (d > 0) & (d > z + self._tol)
+        # The reading lies on the point's own ray: the point scaled to the reading's depth.
+        surface = pc[through] * (d[through] / z[through])[:, None]
+        return surface @ self._R.T + self._t
+
     def _readings(self, points_hand: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The depth readings at the points' pixels and the points' own depths, for the points
-        in front of the camera that land in the image crop."""
+        _, d, z = self._project(points_hand)
+        return d, z
+
+    def _project(self, points_hand: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For the points in front of the camera that land in the image crop: their camera-
+        frame positions, the depth readings at their pixels and their own depths."""
         pc = (np.asarray(points_hand, dtype=float) - self._t) @ self._R
         z = pc[:, 2]
         front = z > 1e-3
@@ -551,7 +564,7 @@ class _SeenThrough:
         u = np.round(k.fx * pc[:, 0] / z + k.cx).astype(np.int64)
         v = np.round(k.fy * pc[:, 1] / z + k.cy).astype(np.int64)
         inside = (u >= u0) & (u < u1) & (v >= v0) & (v < v1)
-        return self._depth[v[inside] - v0, u[inside] - u0], z[inside]
+        return pc[inside], self._depth[v[inside] - v0, u[inside] - u0], z[inside]
 
 
 # The extension is tested on a core of the primitive's cross-section: a fit to little more than
@@ -999,7 +1012,16 @@ def _join_occluded_pieces(
     the camera. Fingers closed in front of an object cut it in two (random_urdfs/133 after
     a failed grip: its lower half became an obstacle, and the ring and pinky "met an obstacle
     before the object"). A gap the camera saw through (the table beyond) keeps two objects of
-    one colour apart, as does the largest object size."""
+    one colour apart, as does the largest object size.
+
+    A piece too small to be an object (fewer than `min_object_points` voxels, which would
+    make it neither the target nor an obstacle: no part of the scene at all) joins on weaker
+    evidence: no point of the gap was seen through to anything but the target or the piece
+    itself. Its gap may then lie in front of their own surfaces, or where the camera has no
+    reading. That is a part whose root is hidden: a teddy's arm held out in front of its body
+    (18 mm from the body's nearest voxel, its root behind the arm), the arms of a cross seen
+    past its body, the readings between them dropped at the depth edges. The table or
+    another object seen through the gap still keeps the piece apart."""
     from scipy.spatial import cKDTree
 
     if p.occluded_gap_m <= 0 or not members.any():
@@ -1025,10 +1047,26 @@ def _join_occluded_pieces(
         steps = max(3, int(np.ceil(d[best] / p.voxel_size_m)))
         gap = a + np.linspace(0.0, 1.0, steps + 1)[1:-1, None] * (b - a)
         inside, through, hidden = seen_through.hidden(gap)
-        if inside < len(gap) or through > 0 or 2 * hidden < inside:
+        if inside < len(gap):
+            continue
+        if np.count_nonzero(piece) < p.min_object_points:
+            beyond = seen_through.beyond(gap)
+            own = cKDTree(vox.hand[out | piece]) if through > 0 else None
+            if own is not None and not _onto(beyond, own, p.voxel_size_m):
+                continue
+        elif through > 0 or 2 * hidden < inside:
             continue
         grown = out | piece
         if np.linalg.norm(np.ptp(vox.hand[grown], axis=0)) > p.max_object_extent_m:
             continue
         out = grown
     return out
+
+
+def _onto(surface_hand: np.ndarray, tree, voxel_m: float) -> bool:
+    """Whether every surface point (hand frame) lies on the voxels in `tree`: within two
+    voxels of one of them (a reading is sampled, then voxelised)."""
+    if len(surface_hand) == 0:
+        return True
+    d, _ = tree.query(surface_hand, distance_upper_bound=2.0 * voxel_m)
+    return bool(np.all(np.isfinite(d)))

@@ -167,6 +167,14 @@ def extended_first_frame(settings, obj: str):
         return snapshot.take(world, "front", noise=True, seed=0)
 
 
+def front_frame(settings, obj: str, noise: bool):
+    """`obj` alone at the nominal grasp centre, seen by the front camera (EGL, seed 0): the
+    perception benchmark's frame of it."""
+    world, _ = build_scene(settings, SceneRequest(objects=(obj,)), "egl")
+    with world:
+        return snapshot.take(world, "front", noise=noise, seed=0)
+
+
 # Objects whose parts are joined by thin posts, seen through the noise model: random_urdfs/642
 # (a chair-like mesh, seed 0 of the extended set) and the duck (its neck, the perception
 # benchmark's noisy front frame). The camera barely sees the thin parts, and the outlier
@@ -178,9 +186,7 @@ def test_an_object_whose_thin_parts_the_outlier_stage_shaves_is_one_target(setti
     if obj.startswith("random_urdfs"):
         shot = extended_first_frame(settings, obj)
     else:
-        world, _ = build_scene(settings, SceneRequest(objects=(obj,)), "egl")
-        with world:
-            shot = snapshot.take(world, "front", noise=True, seed=0)
+        shot = front_frame(settings, obj, noise=True)
     result = run(settings, shot)
     assert result.scene.found, result.scene.reason
     assert score(result, shot, shot.truth["objects"][0]["label"]).iou >= 0.95
@@ -220,6 +226,47 @@ def test_objects_of_one_colour_apart_are_not_joined(settings, noise: bool) -> No
     k = shot.frame.intrinsics
     target = result.target_mask(k.width, k.height)
     assert np.count_nonzero(target & (shot.mask == second["label"])) == 0
+
+
+@pytest.mark.parametrize("noise", [False, True])
+def test_a_part_held_out_in_front_of_the_object_is_the_objects(settings, noise: bool) -> None:
+    """The teddy seen from the front (the perception benchmark's frame): its arms are held
+    out in front of its body, their roots hidden behind them, so the nearest voxels of arm
+    and body are 18-20 mm apart and the straight gap between them passes in front of the
+    teddy's own surface. Each arm has 31-42 voxels, too few to be an object: they were
+    neither the target (recall 0.91) nor an obstacle, so the planner knew nothing of them."""
+    shot = front_frame(settings, "teddy_vhacd.urdf", noise=noise)
+    result = run(settings, shot)
+    assert result.scene.found, result.scene.reason
+    assert score(result, shot, shot.truth["objects"][0]["label"]).iou >= 0.98
+    assert not result.scene.obstacles
+
+
+def test_a_small_piece_of_the_targets_colour_with_the_table_between_stays_apart(settings) -> None:
+    """A 15 mm cube of the cylinder's colour on the table 20 mm beside it, seen from the
+    front: too small to be an object by itself (about 25 voxels), within `occluded_gap_m`,
+    but the camera sees the table through the gap, so it is not joined to the target."""
+    from sim.objects import ObjectSpec, resolve
+
+    cylinder = resolve("cylinder")
+    crumb = ObjectSpec("crumb", "box", 0.01, size_m=(0.015, 0.015, 0.015), rgba=cylinder.rgba)
+    world, _ = build_scene(settings, SceneRequest(objects=("cylinder",)), "egl")
+    with world:
+        gap = 0.02
+        world.add_object(crumb, (cylinder.radius_m + gap + 0.0075, 0.0))
+        world.step(300)
+        shot = snapshot.take(world, "front")
+    p = settings.perception
+    assert p.split_gap_m < gap < p.occluded_gap_m
+    result = run(settings, shot)
+    assert result.scene.found, result.scene.reason
+    first, second = shot.truth["objects"][0], shot.truth["objects"][1]
+    assert score(result, shot, first["label"]).iou >= 0.95
+    k = shot.frame.intrinsics
+    crumb_pixels = shot.mask == second["label"]
+    assert np.count_nonzero(crumb_pixels) > 100  # in view
+    target = result.target_mask(k.width, k.height)
+    assert np.count_nonzero(target & crumb_pixels) == 0
 
 
 def _occluded_cylinder(settings):
