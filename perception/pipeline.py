@@ -53,6 +53,7 @@ class _MaskSource:
     colour_threshold: float
     target_flat: np.ndarray  # sorted flat cells of the target's voxels
     target_chroma: np.ndarray  # their mean chromaticity
+    target_cam: np.ndarray  # their points, camera frame (the footprint on the support)
 
 
 @dataclass(frozen=True, eq=False)
@@ -93,10 +94,13 @@ class Perception:
         chroma = segment.chromaticity(crop.reshape(-1, 3)).reshape(crop.shape)
         blocked = np.zeros(width * height, dtype=bool)
         blocked[src.blocked_pixels] = True
-        blocked = blocked.reshape(height, width)[v0:v1, u0:u1]
         d = chroma[pv - v0, pu - u0] - src.target_chroma[at[own]]
         hit[ok_idx[own]] &= np.einsum("ij,ij->i", d, d) <= src.colour_threshold**2
         mask[pix[hit]] = True
+        table = self._table_around(pts, pix, mask)
+        mask[table] = False  # a rim cell of the reclaimed band holds the table too
+        blocked[table] = True
+        blocked = blocked.reshape(height, width)[v0:v1, u0:u1]
         mask = mask.reshape(height, width)
         v0, v1, u0, u1 = src.roi
         mask[v0:v1, u0:u1] = _grow_in_image(
@@ -108,6 +112,27 @@ class Perception:
             src.colour_threshold,
         )
         return mask
+
+    def _table_around(self, pts: np.ndarray, pix: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """The flat pixels near the target's mask whose points lie in the support plane's
+        band (or below it) but not under the target's footprint: the table round its foot,
+        which the image growing must not take however alike its colour (random_urdfs/133, a
+        tan bar on the brown table: a rim of table 8 px wide, precision 0.90)."""
+        src, plane = self._mask, self.scene.support_plane_cam
+        if src is None or plane is None or not mask.any():
+            return np.zeros(0, dtype=np.int64)
+        width = self._intrinsics.width
+        v, u = np.divmod(pix, width)
+        mv, mu = np.divmod(np.flatnonzero(mask), width)
+        reach = src.grow_px + 1
+        near = (v >= mv.min() - reach) & (v <= mv.max() + reach)
+        near &= (u >= mu.min() - reach) & (u <= mu.max() + reach)
+        near[near] = plane.signed_distance(pts[near]) <= src.params.plane_distance_m
+        at = np.flatnonzero(near)
+        # The footprint of the walls: the reclaimed band voxels reach 1.5 voxels beyond them.
+        walls = src.target_cam[plane.signed_distance(src.target_cam) > src.params.plane_distance_m]
+        under = _under_target(pts[at], walls, plane.normal, src.grid.voxel_m, reach=1.0)
+        return pix[at[~under]]
 
     @property
     def _intrinsics(self):
@@ -378,6 +403,7 @@ def perceive(
         p.region_colour_threshold,
         tvox.flat[order],
         segment.chromaticity(tvox.colour)[order],
+        tvox.cam,
     )
     return Perception(scene, tvox.pixels, source)
 
@@ -675,14 +701,14 @@ def _round_if_extended(prim, points: np.ndarray, up: np.ndarray):
 
 
 def _under_target(
-    points: np.ndarray, target: np.ndarray, normal: np.ndarray, voxel_m: float
+    points: np.ndarray, target: np.ndarray, normal: np.ndarray, voxel_m: float, reach: float = 1.5
 ) -> np.ndarray:
-    """Which points lie under the target's footprint: within 1.5 voxels, across the support's
-    normal, of one of its points. The object's foot in the plane's band lies under its walls;
-    the table around it does not, however alike their colours (random_urdfs/133, a tan bar on
-    the brown table, took a skirt of table 2-3 cm wide around its foot). A foot that reaches
-    out beyond everything above the band (a base plate under 4 mm thick, a glass's foot) is
-    left out with the table."""
+    """Which points lie under the target's footprint: within `reach` voxels, across the
+    support's normal, of one of its points. The object's foot in the plane's band lies under
+    its walls; the table around it does not, however alike their colours (random_urdfs/133, a
+    tan bar on the brown table, took a skirt of table 2-3 cm wide around its foot). A foot
+    that reaches out beyond everything above the band (a base plate under 4 mm thick, a
+    glass's foot) is left out with the table."""
     from scipy.spatial import cKDTree
 
     if len(points) == 0 or len(target) == 0:
@@ -690,7 +716,7 @@ def _under_target(
     u, w = shape._perp_basis(np.asarray(normal, dtype=float))
     flat = np.column_stack([target @ u, target @ w])
     d, _ = cKDTree(flat).query(
-        np.column_stack([points @ u, points @ w]), distance_upper_bound=1.5 * voxel_m
+        np.column_stack([points @ u, points @ w]), distance_upper_bound=reach * voxel_m
     )
     return np.isfinite(d)
 

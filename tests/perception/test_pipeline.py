@@ -198,12 +198,14 @@ def test_the_table_around_an_objects_foot_is_not_reclaimed_however_alike_its_col
 ) -> None:
     """random_urdfs/133, a tan bar stood on end on the brown table (seed 0 of the extended
     set): the reclaim of the plane's band took a skirt of table 2-3 cm wide around its foot
-    (precision 0.82, and no primitive fitted the bar). Only band voxels under its walls join."""
+    (precision 0.82, and no primitive fitted the bar). Only band voxels under its walls join,
+    and the image mask does not grow onto the table beyond them either (a rim 8 px wide,
+    precision 0.90)."""
     shot = extended_first_frame(settings, "random_urdfs/133/133.urdf^-y")
     result = run(settings, shot)
     assert result.scene.found, result.scene.reason
     s = score(result, shot, shot.truth["objects"][0]["label"])
-    assert s.precision >= 0.88 and s.recall >= 0.95, s
+    assert s.precision >= 0.95 and s.recall >= 0.95, s
     assert result.scene.target.primitive_hand.kind == "box"
 
 
