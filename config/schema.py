@@ -236,6 +236,7 @@ class GraspSelection:
     resting_overlap_m: float = field(metadata=bounds(ge=0.0, le=0.02))
     rim_depth_m: float = field(metadata=bounds(ge=0.0, le=0.05))
     rim_radius_m: float = field(metadata=bounds(ge=0.0, le=0.05))
+    top_edge_thumb_min_fingers: int = field(metadata=bounds(ge=0, le=4))
     precision_max_extent_m: float = field(metadata=bounds(ge=0.0, le=0.3))
     relaxed_scale: float = field(metadata=bounds(ge=1.0, le=10.0))
     job_grace_ms: float = field(metadata=bounds(ge=0.0, le=10000.0))

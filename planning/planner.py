@@ -84,6 +84,7 @@ from planning.grasp_types import (
 )
 from planning.hand_model import HandModel
 from planning.pool import WorkerPool
+from planning.rim import below_rim
 from planning.trajectory import JointTrajectory, TrajectoryError, plan_segments
 from planning.wrist import grasp_pose, palm_front_x, plan_wrist_path
 
@@ -173,6 +174,7 @@ class GraspPlanner:
         self._stay: set[str] = set()  # curl fingers that stay where they are unused (per plan)
         # `_on_target` at the start joints, per collision scene (per plan)
         self._on_target_at_start: dict[tuple[int, bytes], frozenset[str]] = {}
+        self._thumb_edge_cache: dict[bytes, bool] = {}
 
     # --- the whole plan --------------------------------------------------------------------
 
@@ -282,6 +284,7 @@ class GraspPlanner:
             THUMB, problem, q0, params, s.budgets.finger_plan_ms * scale / 1e3, request.seed
         )
         self._base_job, self._deadline = base_job, deadline
+        self._thumb_edge_cache = {}
         scenes: list[CollisionScene] = []
 
         def build_grasp_scene() -> None:
@@ -652,6 +655,25 @@ class GraspPlanner:
                 return f
         return None
 
+    def _thumb_edge_held(self, used: Mapping[str, Candidate]) -> bool:
+        g = self.settings.params.grasp
+        touching = sum(f != THUMB and c.stop.touched for f, c in used.items())
+        if touching >= g.top_edge_thumb_min_fingers or self._base_job.params.rim_depth_m > 0:
+            return True  # enough fingers, or every candidate already below the top edge
+        contact = np.asarray(used[THUMB].stop.contact_hand, dtype=np.float64)
+        key = contact.tobytes()  # the selection tries a thumb with many sets of fingers
+        held = self._thumb_edge_cache.get(key)
+        if held is None:
+            held = self._thumb_edge_cache[key] = thumb_edge_held(
+                self._base_job.problem,
+                contact,
+                touching,
+                g.rim_depth_m,
+                g.rim_radius_m,
+                g.top_edge_thumb_min_fingers,
+            )
+        return held
+
     def _check(
         self,
         chosen: Mapping[str, Candidate | None],
@@ -666,6 +688,8 @@ class GraspPlanner:
         """(None, choice) when the set is consistent; else (the finger to change, None)."""
         used = {f: c for f, c in chosen.items() if c is not None}
         score = {f: c.score if np.isfinite(c.score) else -np.inf for f, c in used.items()}
+        if THUMB in used and not self._thumb_edge_held(used):
+            return THUMB, None
         if separation:
             names = list(used)
             for i, a in enumerate(names):
@@ -908,6 +932,30 @@ class GraspPlanner:
                 seen=seen[f],
             )
         return out
+
+
+def thumb_edge_held(
+    problem: GraspProblem,
+    thumb_contact: np.ndarray,
+    curl_count: int,
+    depth_m: float,
+    radius_m: float,
+    min_fingers: int,
+) -> bool:
+    """Whether a thumb contact is one a grip of `curl_count` curl fingers holds: below the
+    target's top edge (`planning.rim`, at least `depth_m` under its top within `radius_m`),
+    or on it with at least `min_fingers` curl fingers wrapping the object. The thumb closes
+    from above, so on its top edge it presses the object down and out of the grip: against a
+    full hand that cage holds (bars and cans thumbed on their top edge were held), against
+    the ring and pinky under a short box it pushes the box out (cube and cube_small: the 5 of
+    20 extended-set trials whose planned thumb lay 0-4 mm under the top with two curl
+    fingers were all dropped; the 15 at 6-29 mm were all held). Always True without a
+    support plane (no "up") or with depth_m 0."""
+    if problem.plane is None or depth_m <= 0.0 or curl_count >= min_fingers:
+        return True
+    return bool(
+        below_rim(problem.points, problem.plane.normal, thumb_contact[None], depth_m, radius_m)[0]
+    )
 
 
 def drop_conflicting(

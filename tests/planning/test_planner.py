@@ -233,6 +233,44 @@ def test_the_grip_of_a_fixed_hand_hangs_the_block_from_above_its_centre(
     assert (grip - np.asarray(obj["centre_hand"])) @ up_hand >= 0.0
 
 
+def test_the_thumb_is_not_planned_on_a_short_boxs_top_edge_against_two_fingers(
+    settings: GraspdSettings, planner: GraspPlanner
+) -> None:
+    """cube_small (a 5 cm cube) as the extended set's trial seed 8 lays it out, seen through
+    the noise model. The thumb closes from above; index and middle pass over the cube, so
+    only the ring and pinky oppose it. The planner put the thumb on the cube's top edge (0 mm
+    under its top), and the squeeze pushed the cube out of the grip: dropped in every run.
+    Truth: the cube rests on the table, so its top lies twice its centre's height above it.
+    Any plan has its thumb at least `rim_depth_m` (less a voxel of noise) under that top, or
+    `top_edge_thumb_min_fingers` curl fingers touching."""
+    from perception.pipeline import perceive
+    from service.eval.trial import TrialSpec, build_trial_world
+
+    spec = TrialSpec("cube_small.urdf", "front", offset_range_m=0.01, yaw_range_deg=180.0, seed=8)
+    world, _, _ = build_trial_world(settings, spec, "egl")
+    with world:
+        shot = snapshot.take(world, "front", noise=True, seed=8)
+        R, base = world.wrist_pose()[:3, :3], world.wrist_pose()[:3, 3]
+    up_hand = R.T @ np.array([0.0, 0.0, 1.0])  # the world's up; the table top is z = 0
+
+    def height(p) -> float:
+        return float(up_hand @ np.asarray(p) + base[2])
+
+    top = 2.0 * height(shot.truth["objects"][0]["centre_hand"])
+    assert top == pytest.approx(0.05, abs=1e-3)
+    hand = hand_shape_for(settings, shot.hand_positions_rad)
+    scene = perceive(shot.frame, settings.for_perception(), hand).scene
+    plan = planner.plan(scene, planner.model.neutral(), PlanRequest(wrist="fixed"))
+    if not plan.ok:
+        return  # no grasp from here: the person is told to move, and nothing moves
+    g = settings.planning.grasp
+    curl = [f for f, fp in plan.fingers.items() if f != "thumb" and fp.touching]
+    under = top - height(plan.fingers["thumb"].contact_hand)
+    assert under >= g.rim_depth_m - settings.perception.voxel_size_m or len(curl) >= (
+        g.top_edge_thumb_min_fingers
+    ), (under, curl)
+
+
 def test_an_empty_table_is_no_object_model(settings: GraspdSettings, planner: GraspPlanner) -> None:
     scene, _ = perceive_shot(settings, offset_m=(0.0, -0.6, 0.0))  # the object far away
     result = planner.plan(scene, planner.model.neutral())

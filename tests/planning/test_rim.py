@@ -19,6 +19,7 @@ from perception.types import Plane, Primitive
 from planning.fallback import primitive_surface
 from planning.finger_jobs import FingerJob, JobParams, run_finger_job
 from planning.grasp_problem import GraspProblem
+from planning.planner import thumb_edge_held
 from planning.rim import below_rim, depth_below_top
 from tests.planning.test_closing import MODEL, PARAMS, STATE, problem
 
@@ -159,3 +160,30 @@ def test_the_rule_keeps_a_side_touch_and_drops_a_top_one() -> None:
     top, kept_top, _ = middle_on_sphere(0.008)
     assert side is not None and side >= DEPTH + 0.001 and kept_side
     assert top is not None and top <= DEPTH - 0.002 and not kept_top
+
+
+# --- the thumb on a top edge against too few fingers ----------------------------------------
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.floats(0.0, 0.05), st.integers(0, 4), st.sampled_from([0, 1, 2, 3]))
+def test_a_thumb_on_the_top_edge_needs_enough_fingers(d: float, curl: int, face: int) -> None:
+    """A box standing on its support, the thumb's contact on a vertical face d below the
+    top (closed form): held when d is at least rim_depth_m or enough curl fingers touch;
+    within a sample spacing (2 mm) of the threshold either answer is right."""
+    size = (0.05, 0.06, 0.05)
+    prim = Primitive("box", np.zeros(3), np.eye(3), {"size_m": size}, 0.0)
+    plane = Plane(UP, size[2] / 2.0, 1000)  # n . p + d = 0 at the box's foot
+    p = problem(prim, plane)
+    half = np.array(size) / 2.0
+    c = [np.eye(3)[0], -np.eye(3)[0], np.eye(3)[1], -np.eye(3)[1]][face] * half
+    c[2] = half[2] - d
+    depth, fingers = 0.006, 3
+    held = thumb_edge_held(p, c, curl, depth, 0.008, fingers)
+    if curl >= fingers:
+        assert held
+    elif abs(d - depth) > 0.002:
+        assert held == (d > depth)
+    # Off without a support plane, or with the depth 0.
+    assert thumb_edge_held(dataclasses.replace(p, plane=None), c, curl, depth, 0.008, fingers)
+    assert thumb_edge_held(p, c, curl, 0.0, 0.008, fingers)
