@@ -658,8 +658,8 @@ class GraspPlanner:
     def _thumb_edge_held(self, used: Mapping[str, Candidate]) -> bool:
         g = self.settings.params.grasp
         touching = sum(f != THUMB and c.stop.touched for f, c in used.items())
-        if touching >= g.top_edge_thumb_min_fingers or self._base_job.params.rim_depth_m > 0:
-            return True  # enough fingers, or every candidate already below the top edge
+        if touching >= g.top_edge_thumb_min_fingers:
+            return True
         contact = np.asarray(used[THUMB].stop.contact_hand, dtype=np.float64)
         key = contact.tobytes()  # the selection tries a thumb with many sets of fingers
         held = self._thumb_edge_cache.get(key)
