@@ -1076,9 +1076,8 @@ def _join_occluded_pieces(
         if inside < len(gap):
             continue
         if np.count_nonzero(piece) < p.min_object_points:
-            beyond = seen_through.beyond(gap)
-            own = cKDTree(vox.hand[out | piece]) if through > 0 else None
-            if own is not None and not _onto(beyond, own, p.voxel_size_m):
+            own = vox.hand[out | piece]
+            if through > 0 and not _onto(seen_through.beyond(gap), own, p.voxel_size_m):
                 continue
         elif through > 0 or 2 * hidden < inside:
             continue
@@ -1089,10 +1088,12 @@ def _join_occluded_pieces(
     return out
 
 
-def _onto(surface_hand: np.ndarray, tree, voxel_m: float) -> bool:
-    """Whether every surface point (hand frame) lies on the voxels in `tree`: within two
-    voxels of one of them (a reading is sampled, then voxelised)."""
+def _onto(surface_hand: np.ndarray, voxels_hand: np.ndarray, voxel_m: float) -> bool:
+    """Whether every surface point lies on the voxels (both hand frame): within two voxels of
+    one of them (a reading is sampled, then voxelised)."""
+    from scipy.spatial import cKDTree
+
     if len(surface_hand) == 0:
         return True
-    d, _ = tree.query(surface_hand, distance_upper_bound=2.0 * voxel_m)
+    d, _ = cKDTree(voxels_hand).query(surface_hand, distance_upper_bound=2.0 * voxel_m)
     return bool(np.all(np.isfinite(d)))
