@@ -283,7 +283,7 @@ class GripController:
             if self._resumed:
                 return False, ""  # a resumed grip with nothing in contact: nothing to close
             return False, "the grasp names no finger"
-        why = f"contact on {', '.join(held) or 'no finger'} only"
+        why = f"contact on {', '.join(held)} only" if held else "no finger in contact"
         if lost:
             why = f"contact on {', '.join(touching) or 'no finger'}; lost on {', '.join(lost)}"
         if closing:

@@ -17,7 +17,8 @@ The tiers, each stricter than the one before:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -26,6 +27,9 @@ from config.schema import EvalSettings
 # Why a trial failed, in the order a trial can fail. Stable: reports count them.
 FAILURES = (
     "table_collision",  # the hand touched the table (at any stage: reported first)
+    # The hand tipped or rolled the target over before holding it, whatever failed after
+    # (a person sees the cup fall, not the replans that followed).
+    "knocked_over",
     "not_detected",  # perception never gave a usable target (the grasp gave up waiting)
     "out_of_reach",  # the planner: the object is outside the hand's reach
     "no_plan",  # planning failed after every replan
@@ -41,6 +45,41 @@ FAILURES = (
 GRADES = ("none", "grasped", "held", "shaken")
 
 
+_PHASES = {
+    "grasp": "during the grasp",
+    "release": "while the hand let go",
+    "guide": "while the person moved the hand",
+}
+
+
+@dataclass(frozen=True)
+class Knock:
+    """The target knocked over before it was held: its settled up direction first turned more
+    than `eval.knocked_over_deg` in `phase` ("grasp", "release" or "guide"), at trial time
+    t_s, by tilt_deg at that sample. A bar the closing fingers tip and then prop up falls past
+    the bound only when they let go: the phase is where it fell, not where it was pushed."""
+
+    phase: str
+    t_s: float
+    tilt_deg: float
+
+    def describe(self) -> str:
+        where = _PHASES.get(self.phase, f"in phase {self.phase}")
+        return (
+            f"the object was knocked over: it tipped past {self.tilt_deg:.0f} deg from where it "
+            f"stood {where}, at {self.t_s:.2f} s"
+        )
+
+
+def tilt_deg(rest_world_R_obj: np.ndarray, world_R_obj: np.ndarray) -> float:
+    """How far (deg) an object has tipped from its rest pose: the angle between the world's
+    up and the object direction that pointed up at rest. A turn about the vertical is no tilt."""
+    up = np.array([0.0, 0.0, 1.0])
+    up_obj = np.asarray(rest_world_R_obj, dtype=float).T @ up
+    now = np.asarray(world_R_obj, dtype=float) @ up_obj
+    return math.degrees(math.acos(float(np.clip(now @ up / np.linalg.norm(now), -1.0, 1.0))))
+
+
 @dataclass(frozen=True)
 class GraspOutcome:
     """How the grasp itself ended. `failure`: a FAILURES code when it did not end holding."""
@@ -50,6 +89,7 @@ class GraspOutcome:
     detail: str = ""
     target_fingers: tuple[str, ...] = ()  # fingers touching the target at the verdict
     table_contact_s: float | None = None  # first touch of the table (trial time), if any
+    knocked: Knock | None = None  # the target tipped over before it was held, if it was
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,7 +153,25 @@ def judge(
     settings: EvalSettings,
 ) -> Verdict:
     """The verdict (see the module docstring). `hold` is None when the trial stopped before
-    carrying; `shake` None when the shake tier was not run."""
+    carrying; `shake` None when the shake tier was not run. A failed trial whose target was
+    knocked over before it was held failed as `knocked_over` (after a table collision), the
+    later failure's detail kept; a trial held in the end is judged as if it had not been."""
+    verdict = _judge(outcome, hold, shake, settings)
+    if verdict.success or outcome.knocked is None or verdict.failure == "table_collision":
+        return verdict
+    return replace(
+        verdict,
+        failure="knocked_over",
+        detail=f"{outcome.knocked.describe()}; then {verdict.failure}: {verdict.detail}",
+    )
+
+
+def _judge(
+    outcome: GraspOutcome,
+    hold: Carry | None,
+    shake: Carry | None,
+    settings: EvalSettings,
+) -> Verdict:
     if outcome.table_contact_s is not None:
         # First, whatever else went wrong: a hand that hits the table is what a person notices.
         return Verdict(

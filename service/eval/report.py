@@ -272,6 +272,14 @@ def build_report(
     else:
         lines.append("No trial failed.")
     lines.append("")
+    knocked = [r for r in rows if r.get("knocked_over")]
+    if knocked:
+        held = sum(1 for r in knocked if r.get("success"))
+        lines += [
+            f"The hand knocked the target over (tipped past {e.knocked_over_deg:g} deg) before "
+            f"holding it in {len(knocked)} trial(s); {held} of them ended held all the same.",
+            "",
+        ]
     failed = [r for r in rows if not r.get("success")]
     if failed:
         lines += ["Each failed trial:", ""]

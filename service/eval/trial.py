@@ -32,7 +32,7 @@ from service.control.grip import GripController
 from service.control.loop import ControlEvent, ControlLoop, EventKind
 from service.control.poses import pose_reached
 from service.daemon.messages import TargetRef
-from service.eval.judge import Carry, GraspOutcome, Verdict, judge
+from service.eval.judge import Carry, GraspOutcome, Knock, Verdict, judge, tilt_deg
 from service.eval.metrics import segmentation_score
 from service.supervisor import GRIPPING, Action, Mode, PlannerLost, Supervisor
 
@@ -43,6 +43,8 @@ WRIST = ("fixed", "planned")
 CLUTTER_OBJECTS = ("cube", "sphere", "block", "cylinder")
 _SAMPLE_EVERY_S = 0.01  # the carried object's track is sampled this often
 _RECENT_FRAMES = 8  # perceived frames kept for scoring the one the executed plan used
+# Phases before the hand holds the target, in which it can knock it over (`_watch_tilt`).
+_UNHELD_PHASES = ("grasp", "release", "guide")
 
 
 @dataclass(frozen=True)
@@ -112,6 +114,7 @@ class TrialResult:
     shake_ok: bool | None
     shake_failure: str | None
     shake_slip_mm: float | None
+    knocked_over: dict[str, Any] | None  # phase, t_s, tilt_deg: tipped over before it was held
     final_world_T_obj: list[list[float]]
     final_hand_T_obj: list[list[float]]
     events: tuple[str, ...]
@@ -266,6 +269,7 @@ class _Record:
     lift_shift_m: float | None = None  # the object's movement in the hand during the lift
     guided_moves: list[list[float]] = field(default_factory=list)  # world mm, as told
     reasks: int = 0  # released and asked again before moving (`_ask_again_open`)
+    knocked: Knock | None = None  # the target tipped over before it was held
 
 
 class _Trial:
@@ -325,6 +329,8 @@ class _Trial:
         self.watchdog_every = max(1, round(1.0 / (settings.daemon.watchdog_rate_hz * world.dt)))
         self.t0_ns = world.sim_time_ns
         self.steps = 0
+        self.rest_R = world.object_pose(self.target)[:3, :3].copy()  # settled, as set down
+        self.tilt_every = max(1, round(_SAMPLE_EVERY_S / world.dt))
 
     # --- clocks ------------------------------------------------------------------------------
 
@@ -587,6 +593,17 @@ class _Trial:
         self.steps += 1
         if self.rec.table_contact_s is None and self.world.hand_touches_table():
             self.rec.table_contact_s = self._t()
+        if phase in _UNHELD_PHASES and self.steps % self.tilt_every == 0:
+            self._watch_tilt(phase)
+
+    def _watch_tilt(self, phase: str) -> None:
+        """The first moment the target tipped past `eval.knocked_over_deg` from where it
+        stood, while the hand did not hold it."""
+        if self.rec.knocked is not None:
+            return
+        tilt = tilt_deg(self.rest_R, self.world.object_pose(self.target)[:3, :3])
+        if tilt > self.s.eval.knocked_over_deg:
+            self.rec.knocked = Knock(phase, round(self._t(), 3), round(tilt, 1))
 
     def grasp(self) -> GraspOutcome:
         self.control.begin(self.world.hand_state())
@@ -883,6 +900,7 @@ def run_trial(
                 outcome.detail,
                 outcome.target_fingers,
                 trial.rec.table_contact_s,
+                trial.rec.knocked,
             ),
             hold,
             shake,
@@ -953,6 +971,7 @@ def run_trial(
             shake_ok=verdict.shake_ok,
             shake_failure=verdict.shake_failure,
             shake_slip_mm=verdict.shake_slip_mm,
+            knocked_over=None if rec.knocked is None else asdict(rec.knocked),
             final_world_T_obj=np.round(world_T_obj, 6).tolist(),
             final_hand_T_obj=np.round(hand_T_obj, 6).tolist(),
             events=tuple(

@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
 from scipy.stats import binomtest
 
 from config import load_settings
 from service.eval.detection import FrameOutcome, summarize
-from service.eval.judge import FAILURES, Carry, GraspOutcome, judge
+from service.eval.judge import FAILURES, Carry, GraspOutcome, Knock, judge, tilt_deg
 from service.eval.stats import rate_text, wilson
 
 EVAL = load_settings(env={}).eval
@@ -130,6 +131,54 @@ def test_a_shake_failure_keeps_the_success_and_lowers_the_grade() -> None:
     shake[60:, 1] = 0.05
     v = judge(HELD, carry(still()), carry(shake, in_hand=False, on_table=True), EVAL)
     assert (v.success, v.grade, v.shake_ok, v.shake_failure) == (True, "held", False, "dropped")
+
+
+_ROTATIONS = st.integers(0, 2**32 - 1).map(lambda k: Rotation.random(random_state=k))
+
+
+@settings(max_examples=60, deadline=None)
+@given(_ROTATIONS, st.floats(0.0, 180.0), st.floats(-np.pi, np.pi), st.floats(-np.pi, np.pi))
+def test_the_tilt_is_the_turn_about_a_level_axis_and_ignores_the_yaw(
+    rest: Rotation, angle_deg: float, heading: float, yaw: float
+) -> None:
+    """scipy's rotations as the reference: an object at any rest orientation, turned by
+    angle_deg about a level axis (any heading) and by any yaw about the vertical, has tipped
+    angle_deg; the yaw alone tips it by nothing."""
+    level = np.array([np.cos(heading), np.sin(heading), 0.0])
+    tip = Rotation.from_rotvec(np.radians(angle_deg) * level)
+    turn = Rotation.from_rotvec([0.0, 0.0, yaw])
+    r0 = rest.as_matrix()
+    assert tilt_deg(r0, (turn * tip * rest).as_matrix()) == pytest.approx(angle_deg, abs=1e-3)
+    assert tilt_deg(r0, (turn * rest).as_matrix()) == pytest.approx(0.0, abs=1e-3)
+
+
+KNOCK = Knock("release", 1.29, 45.3)
+
+
+def test_a_failed_trial_whose_object_was_knocked_over_fails_as_knocked_over() -> None:
+    """Whatever failed after it (the replans on the fallen object, a lift that left it
+    behind), a person saw the object fall; the later failure stays in the detail."""
+    v = judge(
+        GraspOutcome(False, "not_detected", "nothing to grasp", knocked=KNOCK), None, None, EVAL
+    )
+    assert (v.success, v.failure, v.grade) == (False, "knocked_over", "none")
+    assert v.detail == (
+        "the object was knocked over: it tipped past 45 deg from where it stood while the hand "
+        "let go, at 1.29 s; then not_detected: nothing to grasp"
+    )
+    held_tipped = GraspOutcome(True, target_fingers=("thumb", "index"), knocked=KNOCK)
+    left = carry(still(), rise_m=0.0, in_hand=False, on_table=True)
+    v = judge(held_tipped, left, None, EVAL)
+    assert (v.failure, v.grade) == ("knocked_over", "grasped")
+    assert v.detail.endswith("then dropped: the object ended on the table (0 mm from its grip)")
+
+
+def test_knocked_over_then_held_is_a_success_and_a_table_touch_still_comes_first() -> None:
+    held_tipped = GraspOutcome(True, target_fingers=("thumb", "index"), knocked=KNOCK)
+    v = judge(held_tipped, carry(still()), carry(still(80)), EVAL)
+    assert (v.success, v.failure, v.grade) == (True, None, "shaken")
+    on_table = GraspOutcome(False, "no_plan", "why", table_contact_s=0.5, knocked=KNOCK)
+    assert judge(on_table, None, None, EVAL).failure == "table_collision"
 
 
 def test_a_grasp_that_never_held_reports_its_own_failure() -> None:

@@ -163,3 +163,23 @@ def test_a_hung_trial_is_ended_while_the_others_run_and_only_it_is_charged(
     for seed in (1, 2, 3):
         assert by_seed[seed]["success"], by_seed[seed]
     assert by_seed[3]["saw_hung_recorded"]
+
+
+def test_the_report_counts_the_trials_whose_object_was_knocked_over(tmp_path: Path) -> None:
+    knock = {"phase": "grasp", "t_s": 0.5, "tilt_deg": 46.0}
+    base = {"cell": "bar/front/realsense", "table": "extended", "timings_ms": {}}
+    rows = [
+        {
+            **base,
+            "key": "bar#0",
+            "success": False,
+            "failure": "knocked_over",
+            "knocked_over": knock,
+        },
+        {**base, "key": "bar#1", "success": True, "grade": "held", "knocked_over": knock},
+        {**base, "key": "bar#2", "success": True, "grade": "held", "knocked_over": None},
+        {**base, "key": "bar#3", "success": False, "failure": "no_plan", "knocked_over": None},
+    ]
+    text = build_report(rows, None, tmp_path, "graspd bench grasp (test)").read_text()
+    assert "before holding it in 2 trial(s); 1 of them ended held all the same." in text
+    assert "| knocked_over | 1 |" in text

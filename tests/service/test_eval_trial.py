@@ -30,6 +30,7 @@ def _assert_held(result, standing_z: float) -> None:
     assert _rose_m(result) - standing_z == pytest.approx(LIFT, abs=SETTINGS.eval.slip_bound_m)
     assert result.slip_mm is not None and result.slip_mm < 20.0
     assert result.timings_ms["first_frame_to_first_command"] > 0
+    assert result.knocked_over is None
 
 
 @pytest.mark.parametrize(
@@ -395,3 +396,34 @@ def test_an_object_no_draw_keeps_clear_of_the_hand_is_set_down_farther_off() -> 
     world, placed = build_scene(SETTINGS, closer, "tiny")
     with world:
         assert gap(world, placed[0].body) < clearance
+
+
+def test_an_object_knocked_over_before_it_was_held_fails_as_knocked_over() -> None:
+    """Staged: as the grasp starts, the cylinder is laid on its side 35 cm farther off, out of
+    the workspace (as if the hand had swept it away). The trial fails as knocked_over, in the
+    grasp, tipped by the staged 90 deg (the simulator's pose: an independent record), and the
+    detail keeps what failed after it. (The held trials above have no knock on record:
+    `_assert_held`.)"""
+    staged = []
+
+    def sweep(world, phase: str, t: float) -> None:
+        if phase == "grasp" and t > 0.02 and not staged:
+            obj = world.objects[0]
+            pose = world.object_pose(obj)
+            lay = np.eye(4)
+            lay[:3, :3] = [[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]  # 90 deg about x
+            lay[:3, 3] = pose[:3, 3] + [0.35, 0.0, 0.0]
+            lay[2, 3] = 0.0305  # its radius (3 cm) above the table
+            world.place_object(obj, lay)
+            staged.append(t)
+
+    spec = TrialSpec("cylinder", "front", seed=0, shake=False)
+    result, _ = run_trial(SETTINGS, spec, disturb=sweep)
+    assert staged
+    assert (result.success, result.failure) == (False, "knocked_over"), result.detail
+    knock = result.knocked_over
+    assert knock["phase"] == "grasp" and knock["t_s"] < 0.2
+    assert knock["tilt_deg"] == pytest.approx(90.0, abs=5.0)
+    assert "; then " in result.detail
+    final_up = np.asarray(result.final_world_T_obj)[:3, 2]  # the cylinder's axis, up at rest
+    assert abs(final_up[2]) < 0.2  # still lying, by the simulator

@@ -261,7 +261,7 @@ def test_too_few_fingers_or_a_closing_that_never_ends_fails() -> None:
     for f in USED:
         q[CLOSING_JOINT[f]] = min(Q_GRASP[CLOSING_JOINT[f]] + GRIP.reach_rad, HI[CLOSING_JOINT[f]])
     out = g.update(state(q, contact=(0, 0, 0, 0, 0)))  # everything closed on air
-    assert not out.holding and out.failed == "contact on no finger only"
+    assert not out.holding and out.failed == "no finger in contact"
 
 
 def test_a_stalled_hand_state_does_not_count_toward_the_closing_timeout_or_a_slip() -> None:
