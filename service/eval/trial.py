@@ -597,12 +597,15 @@ class _Trial:
             self._watch_tilt(phase)
 
     def _watch_tilt(self, phase: str) -> None:
-        """The first moment the target tipped past `eval.knocked_over_deg` from where it
-        stood, while the hand did not hold it."""
+        """The first moment the target lay tipped past `eval.knocked_over_deg` from where it
+        stood, touching no part of the hand. An object turned in the closing fingers is not
+        knocked over: at 4353a2a, which did not ask, 12 of Table 1's blocks and 7 of 10 slim
+        cylinders turned past 45 deg as the fingers closed, and were held. Propped on them
+        at a slant, it is knocked over once they let go and it falls."""
         if self.rec.knocked is not None:
             return
         tilt = tilt_deg(self.rest_R, self.world.object_pose(self.target)[:3, :3])
-        if tilt > self.s.eval.knocked_over_deg:
+        if tilt > self.s.eval.knocked_over_deg and not self.world.hand_touches(self.target.body):
             self.rec.knocked = Knock(phase, round(self._t(), 3), round(tilt, 1))
 
     def grasp(self) -> GraspOutcome:

@@ -12,6 +12,7 @@ import pytest
 
 from config import load_settings
 from config.o7 import ACTUATED_JOINTS
+from service.eval.judge import tilt_deg
 from service.eval.trial import TrialSpec, build_trial_world, run_trial
 
 SETTINGS = load_settings(env={})
@@ -427,3 +428,27 @@ def test_an_object_knocked_over_before_it_was_held_fails_as_knocked_over() -> No
     assert "; then " in result.detail
     final_up = np.asarray(result.final_world_T_obj)[:3, 2]  # the cylinder's axis, up at rest
     assert abs(final_up[2]) < 0.2  # still lying, by the simulator
+
+
+def test_an_object_turned_in_the_closing_fingers_is_not_knocked_over() -> None:
+    """Table 1's block from the front, seed 4: the closing fingers lift and turn it past
+    45 deg (by the simulator's pose, while it touches the hand), and it is held. Turned in the
+    hand is not knocked over: 4353a2a counted it so."""
+    rest = []
+    tilts = []
+
+    def watch(world, phase: str, t: float) -> None:
+        obj = world.objects[0]
+        pose = world.object_pose(obj)[:3, :3]
+        if not rest:
+            rest.append(pose.copy())
+        if phase == "grasp" and world.hand_touches(obj.body):
+            tilts.append(tilt_deg(rest[0], pose))
+
+    spec = TrialSpec("block", "front", seed=4, offset_range_m=0.01, yaw_range_deg=15.0)
+    result, _ = run_trial(SETTINGS, dataclasses.replace(spec, shake=False), disturb=watch)
+    assert max(tilts) > SETTINGS.eval.knocked_over_deg
+    assert result.success, (result.failure, result.detail)
+    assert result.knocked_over is None
+    # Up in the air, by the simulator (held turned, its frame stands higher than upright).
+    assert _rose_m(result) > 0.055 + LIFT / 2
