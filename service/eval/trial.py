@@ -599,9 +599,9 @@ class _Trial:
     def _watch_tilt(self, phase: str) -> None:
         """The first moment the target lay tipped past `eval.knocked_over_deg` from where it
         stood, touching no part of the hand. An object turned in the closing fingers is not
-        knocked over: at 4353a2a, which did not ask, 12 of Table 1's blocks and 7 of 10 slim
-        cylinders turned past 45 deg as the fingers closed, and were held. Propped on them
-        at a slant, it is knocked over once they let go and it falls."""
+        knocked over: at 4353a2a, which did not ask, 11 of Table 1's blocks, one cylinder and
+        7 slim cylinders turned past 45 deg as the fingers closed, and were held. Propped on
+        them at a slant, it is knocked over once they let go and it falls."""
         if self.rec.knocked is not None:
             return
         tilt = tilt_deg(self.rest_R, self.world.object_pose(self.target)[:3, :3])
