@@ -285,7 +285,8 @@ class GripController:
             return False, "the grasp names no finger"
         why = f"contact on {', '.join(held)} only" if held else "no finger in contact"
         if lost:
-            why = f"contact on {', '.join(touching) or 'no finger'}; lost on {', '.join(lost)}"
+            on = f"contact on {', '.join(touching)}" if touching else "no finger in contact"
+            why = f"{on}; lost on {', '.join(lost)}"
         if closing:
             why += f"; {', '.join(closing)} still closing after {self._updates} updates"
         return False, why

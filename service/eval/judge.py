@@ -54,20 +54,22 @@ _PHASES = {
 
 @dataclass(frozen=True)
 class Knock:
-    """The target knocked over before it was held: its settled up direction first turned more
-    than `eval.knocked_over_deg` in `phase` ("grasp", "release" or "guide"), at trial time
-    t_s, by tilt_deg at that sample. A bar the closing fingers tip and then prop up falls past
-    the bound only when they let go: the phase is where it fell, not where it was pushed."""
+    """The target knocked over before it was held: it first lay tipped more than `bound_deg`
+    (`eval.knocked_over_deg`) from its settled up direction, free of the hand, in `phase`
+    ("grasp", "release" or "guide") at trial time t_s, by tilt_deg at that sample (often well
+    past the bound: a bar propped on the fingers falls only when they let go). The phase is
+    where it fell, not where it was pushed."""
 
     phase: str
     t_s: float
     tilt_deg: float
+    bound_deg: float  # the `eval.knocked_over_deg` it passed
 
     def describe(self) -> str:
         where = _PHASES.get(self.phase, f"in phase {self.phase}")
         return (
-            f"the object was knocked over: it tipped past {self.tilt_deg:.0f} deg from where it "
-            f"stood {where}, at {self.t_s:.2f} s"
+            f"the object was knocked over: it lay tipped {self.tilt_deg:.0f} deg (past "
+            f"{self.bound_deg:g}) from where it stood {where}, at {self.t_s:.2f} s"
         )
 
 

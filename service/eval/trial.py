@@ -606,7 +606,8 @@ class _Trial:
             return
         tilt = tilt_deg(self.rest_R, self.world.object_pose(self.target)[:3, :3])
         if tilt > self.s.eval.knocked_over_deg and not self.world.hand_touches(self.target.body):
-            self.rec.knocked = Knock(phase, round(self._t(), 3), round(tilt, 1))
+            bound = self.s.eval.knocked_over_deg
+            self.rec.knocked = Knock(phase, round(self._t(), 3), round(tilt, 1), bound)
 
     def grasp(self) -> GraspOutcome:
         self.control.begin(self.world.hand_state())

@@ -152,7 +152,7 @@ def test_the_tilt_is_the_turn_about_a_level_axis_and_ignores_the_yaw(
     assert tilt_deg(r0, (turn * rest).as_matrix()) == pytest.approx(0.0, abs=1e-3)
 
 
-KNOCK = Knock("release", 1.29, 45.3)
+KNOCK = Knock("release", 1.29, 82.4, 45.0)
 
 
 def test_a_failed_trial_whose_object_was_knocked_over_fails_as_knocked_over() -> None:
@@ -163,8 +163,8 @@ def test_a_failed_trial_whose_object_was_knocked_over_fails_as_knocked_over() ->
     )
     assert (v.success, v.failure, v.grade) == (False, "knocked_over", "none")
     assert v.detail == (
-        "the object was knocked over: it tipped past 45 deg from where it stood while the hand "
-        "let go, at 1.29 s; then not_detected: nothing to grasp"
+        "the object was knocked over: it lay tipped 82 deg (past 45) from where it stood while "
+        "the hand let go, at 1.29 s; then not_detected: nothing to grasp"
     )
     held_tipped = GraspOutcome(True, target_fingers=("thumb", "index"), knocked=KNOCK)
     left = carry(still(), rise_m=0.0, in_hand=False, on_table=True)

@@ -179,6 +179,7 @@ def test_the_report_counts_the_trials_whose_object_was_knocked_over(tmp_path: Pa
         {**base, "key": "bar#1", "success": True, "grade": "held", "knocked_over": knock},
         {**base, "key": "bar#2", "success": True, "grade": "held", "knocked_over": None},
         {**base, "key": "bar#3", "success": False, "failure": "no_plan", "knocked_over": None},
+        {**base, "key": "bar#4", "success": True, "grade": "held"},  # a row from before the code
     ]
     text = build_report(rows, None, tmp_path, "graspd bench grasp (test)").read_text()
     assert "before holding it in 2 trial(s); 1 of them ended held all the same." in text

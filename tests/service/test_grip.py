@@ -239,7 +239,7 @@ def test_fingers_that_felt_the_object_and_lost_it_hold_nothing() -> None:
     for _ in range(2):
         out = g.update(state(Q_GRASP, (0, 0, 0, 0, 0)))  # at rest, nothing felt
     assert not out.holding
-    assert out.failed.startswith("contact on no finger; lost on thumb")
+    assert out.failed.startswith("no finger in contact; lost on thumb")
     # Contact back on the thumb and the index, the others resting too lightly to feel (the
     # bars of random_urdfs held so): that holds.
     out = g.update(state(Q_GRASP, [3.0, 3.0, 0.0, 0.0, 0.0]))
