@@ -45,7 +45,9 @@ FAILURES = (
 GRADES = ("none", "grasped", "held", "shaken")
 
 
-_PHASES = {
+# The trial's phases in which the hand does not hold the target, and may knock it over (a drop
+# from the hand while carried is `dropped`); how a knock's detail names each.
+KNOCK_PHASES = {
     "grasp": "during the grasp",
     "release": "while the hand let go",
     "guide": "while the person moved the hand",
@@ -66,7 +68,7 @@ class Knock:
     bound_deg: float  # the `eval.knocked_over_deg` it passed
 
     def describe(self) -> str:
-        where = _PHASES.get(self.phase, f"in phase {self.phase}")
+        where = KNOCK_PHASES.get(self.phase, f"in phase {self.phase}")
         return (
             f"the object was knocked over: it lay tipped {self.tilt_deg:.0f} deg (past "
             f"{self.bound_deg:g}) from where it stood {where}, at {self.t_s:.2f} s"

@@ -32,7 +32,7 @@ from service.control.grip import GripController
 from service.control.loop import ControlEvent, ControlLoop, EventKind
 from service.control.poses import pose_reached
 from service.daemon.messages import TargetRef
-from service.eval.judge import Carry, GraspOutcome, Knock, Verdict, judge, tilt_deg
+from service.eval.judge import KNOCK_PHASES, Carry, GraspOutcome, Knock, Verdict, judge, tilt_deg
 from service.eval.metrics import segmentation_score
 from service.supervisor import GRIPPING, Action, Mode, PlannerLost, Supervisor
 
@@ -43,8 +43,6 @@ WRIST = ("fixed", "planned")
 CLUTTER_OBJECTS = ("cube", "sphere", "block", "cylinder")
 _SAMPLE_EVERY_S = 0.01  # the carried object's track is sampled this often
 _RECENT_FRAMES = 8  # perceived frames kept for scoring the one the executed plan used
-# Phases before the hand holds the target, in which it can knock it over (`_watch_tilt`).
-_UNHELD_PHASES = ("grasp", "release", "guide")
 
 
 @dataclass(frozen=True)
@@ -114,7 +112,7 @@ class TrialResult:
     shake_ok: bool | None
     shake_failure: str | None
     shake_slip_mm: float | None
-    knocked_over: dict[str, Any] | None  # phase, t_s, tilt_deg: tipped over before it was held
+    knocked_over: dict[str, Any] | None  # `Knock` (phase, t_s, tilt_deg, bound_deg), or None
     final_world_T_obj: list[list[float]]
     final_hand_T_obj: list[list[float]]
     events: tuple[str, ...]
@@ -330,7 +328,7 @@ class _Trial:
         self.t0_ns = world.sim_time_ns
         self.steps = 0
         self.rest_R = world.object_pose(self.target)[:3, :3].copy()  # settled, as set down
-        self.tilt_every = max(1, round(_SAMPLE_EVERY_S / world.dt))
+        self.sample_every = max(1, round(_SAMPLE_EVERY_S / world.dt))  # steps
 
     # --- clocks ------------------------------------------------------------------------------
 
@@ -593,7 +591,7 @@ class _Trial:
         self.steps += 1
         if self.rec.table_contact_s is None and self.world.hand_touches_table():
             self.rec.table_contact_s = self._t()
-        if phase in _UNHELD_PHASES and self.steps % self.tilt_every == 0:
+        if phase in KNOCK_PHASES and self.steps % self.sample_every == 0:
             self._watch_tilt(phase)
 
     def _watch_tilt(self, phase: str) -> None:
@@ -736,7 +734,7 @@ class _Trial:
         wrist_at: Callable[[float], np.ndarray] | None,
         track: list,
     ) -> None:
-        every = max(1, round(_SAMPLE_EVERY_S / self.world.dt))
+        every = self.sample_every
         n = max(1, round(seconds / self.world.dt))
         for k in range(n):
             t = k * self.world.dt
