@@ -499,7 +499,7 @@ def _object_model(
         retry_without_hint=plane is None,
     )
     primitive = _complete_unseen(
-        primitive,
+        _depth_unmeasured_face_on(primitive, tvox.hand, up_hand, view_hand),
         tvox.hand,
         up_hand,
         None if plane is None else plane.offset - up_hand @ t,
@@ -809,6 +809,53 @@ def _grow_in_image(
 
 # A flat face whose points reach at most this share past the inscribed circle is a disk.
 _DISK_REACH = 1.15
+# A box seen face-on: at least this share of its points within _FACE_BAND_M of the face
+# toward the camera (along the horizontal axis nearest the line of sight).
+_FACE_ON_SHARE = 0.7
+_FACE_BAND_M = 0.003
+
+
+def _depth_unmeasured_face_on(prim, points: np.ndarray, up: np.ndarray | None, view: np.ndarray):
+    """A box seen face-on whose depth along the line of sight came out shorter than its
+    width, as the depth of that face with its depth unobserved (`size_observed` 0, the centre
+    on the face), for `_complete_unseen` to fill in with the square footprint.
+
+    The noise model leaves a face seen head-on with a sliver of a side face seen at a grazing
+    angle and stragglers at the silhouette, 6-20 mm off it; the box fit measures its depth
+    there and finds the face's thickness more than `thin_m`, so it takes that span for the
+    depth. Bars about 30 mm square stood on end (random_urdfs 133, 166, 641, 898) came out
+    5-17 mm deep, their centres 9-15 mm toward the camera. A depth seen to be as deep as the
+    box is wide, or more, is kept (the block from the front at a 10-15 deg yaw: 70-80 % of
+    its points on its 45 mm face, its whole side spanning the 60 mm depth); so is any box
+    not seen face-on (blocks and cubes on two or three faces put at most 62 % of their
+    points within _FACE_BAND_M of a face: the perception benchmark's frames)."""
+    from dataclasses import replace
+
+    if prim.kind != "box" or up is None or "size_observed" not in prim.dims:
+        return prim
+    seen = np.asarray(prim.dims["size_observed"], dtype=float).copy()
+    axes = np.asarray(prim.axes)
+    size = np.asarray(prim.dims["size_m"], dtype=float).copy()
+    centre = np.asarray(prim.centre, dtype=float)
+    vertical = int(np.argmax(np.abs(axes.T @ up)))
+    sight = centre - view
+    if not np.linalg.norm(sight) > 0.0:
+        return prim
+    j, w = sorted((i for i in range(3) if i != vertical), key=lambda i: -abs(axes[:, i] @ sight))
+    if seen[j] == 0 or seen[w] == 0 or size[j] >= size[w]:
+        return prim
+    away = axes[:, j] * (np.sign(axes[:, j] @ sight) or 1.0)
+    depth = (points - centre) @ away
+    face = float(np.median(depth))
+    on_face = np.mean(np.abs(depth - face) <= _FACE_BAND_M)
+    if on_face < _FACE_ON_SHARE:
+        return prim  # not face-on
+    # The face most points lie on is the one toward the camera (the only one of the two it
+    # can see), wherever the stragglers toward the camera put the fitted box's near end.
+    size[j] = 0.0
+    seen[j] = 0.0
+    dims = {**prim.dims, "size_m": tuple(float(v) for v in size), "size_observed": tuple(seen)}
+    return replace(prim, centre=centre + away * face, dims=dims)
 
 
 def _complete_unseen(

@@ -294,14 +294,11 @@ def fit_box(
     long.
 
     One visible face: when the points along an axis span less than `thin_m` (robust 1-99 %
-    range), or at least 70 % of them lie within `thin_m` / 2 of their median there (the face,
-    beside a sliver of a neighbouring face and noisy stragglers too few to span the depth),
-    only the face orthogonal to it is seen and the box's depth behind that face is not in
-    the data. Nothing is guessed: the size there is 0, the centre stays ON the visible
-    face (the RMS counts the stragglers behind it as inside the box), and
-    `dims["size_observed"]` holds 0.0 for that axis (1.0 for measured ones) so that a caller
-    can tell. Two or three visible faces determine all three sizes and the centre. (A box
-    thinner than `thin_m` is taken for a single face.)
+    range), only the face orthogonal to it is seen and the box's depth behind that face is
+    not in the data. Nothing is guessed: the size there is the measured thickness, the centre
+    stays ON the visible face, and `dims["size_observed"]` holds 0.0 for that axis (1.0 for
+    measured ones) so that a caller can tell. Two or three visible faces determine all three
+    sizes and the centre. (A box thinner than `thin_m` is taken for a single face.)
 
     Axes: columns are the box's axes, column 2 = up (same sense as the hint, if given), column
     0 with its largest component positive; `size_m` = (a, b, c) along the columns; `rms_m` is
@@ -969,12 +966,6 @@ _RMS_TIE_M = 1e-4
 # Of the points within the band of an end, at least this share must lie in the face's
 # interior for the end to be a face (the rest: edges of the neighbouring faces).
 _FACE_INTERIOR_SHARE = 0.2
-# Along an axis where at least this share of the points lies within thin_m / 2 of their
-# median, one face is seen and the box's depth behind it is not. Bars ~30 mm square seen
-# face-on with the noise model put 75-95 % there, their span 6-20 mm (a sliver of a side
-# face, stragglers at the silhouette) and the depth was taken as measured, 5-17 mm; blocks
-# and cubes seen on two or three faces put at most 62 % (the perception benchmark's frames).
-_ONE_FACE_SHARE = 0.7
 # Face assignment and rotation steps for a box: from a start a few degrees off the first
 # step does nearly all the work; from a rough one (noisy normals on small faces, tens of
 # degrees off) the faces' points sort themselves out over several.
@@ -1032,17 +1023,13 @@ def _rectangle_directions(q: np.ndarray, slack: float) -> list[np.ndarray]:
 class _BoxFaces:
     """Per box axis, in centred box coordinates: the low and high ends, whether a face is seen
     there, and whether the size along the axis is observed at all (1.0) or not (0.0: one
-    face only, lo == hi on that face). `fit_lo` and `fit_hi` bound the box the RMS is
-    measured to: the ends, except along an axis where one face is seen among stragglers
-    (`_one_face_along`): from the face to the farthest point behind it."""
+    face only, lo == hi on that face)."""
 
     lo: np.ndarray
     hi: np.ndarray
     face_lo: np.ndarray
     face_hi: np.ndarray
     observed: np.ndarray
-    fit_lo: np.ndarray
-    fit_hi: np.ndarray
 
 
 def _box_faces(local: np.ndarray, cfg: _BoxConfig) -> _BoxFaces:
@@ -1052,11 +1039,10 @@ def _box_faces(local: np.ndarray, cfg: _BoxConfig) -> _BoxFaces:
     face_lo, face_hi = np.zeros(3, dtype=bool), np.zeros(3, dtype=bool)
     observed = np.ones(3)
     q01, q99 = _column_quantiles(local, (0.01, 0.99))
-    fit_lo, fit_hi = out_lo.copy(), out_hi.copy()
     for k in range(3):
         s = local[:, k]
         if q99[k] - q01[k] < cfg.thin:
-            out_lo[k] = out_hi[k] = fit_lo[k] = fit_hi[k] = _median(s)
+            out_lo[k] = out_hi[k] = _median(s)
             observed[k] = 0.0
             continue
         # The neighbouring faces' points lie within the band of the extremes.
@@ -1068,27 +1054,7 @@ def _box_faces(local: np.ndarray, cfg: _BoxConfig) -> _BoxFaces:
             if face.sum() >= cfg.min_face and face.sum() >= _FACE_INTERIOR_SHARE * slab.sum():
                 (out_hi if is_hi else out_lo)[k] = _median(s[face])
                 (face_hi if is_hi else face_lo)[k] = True
-        fit_lo[k], fit_hi[k] = out_lo[k], out_hi[k]
-        if _one_face_along(s, cfg.thin):
-            # The centre goes onto the face. The RMS is measured to a box from the face to
-            # the farthest point on the side most points stray to (the sliver of the side
-            # face lies behind the face; the stragglers toward the camera are fewer).
-            m = _median(s)
-            behind_lo = np.count_nonzero(s < m - cfg.thin / 2) >= np.count_nonzero(
-                s > m + cfg.thin / 2
-            )
-            fit_lo[k], fit_hi[k] = (lo[k], m) if behind_lo else (m, hi[k])
-            out_lo[k] = out_hi[k] = m
-            face_lo[k] = face_hi[k] = False
-            observed[k] = 0.0
-    return _BoxFaces(out_lo, out_hi, face_lo, face_hi, observed, fit_lo, fit_hi)
-
-
-def _one_face_along(s: np.ndarray, thin: float) -> bool:
-    """Most of the points lie within thin / 2 of their median along this axis: one face seen
-    across it, with a sliver of a neighbouring face and the noise's stragglers, which span
-    more than `thin` but not the box's depth behind that face."""
-    return bool(np.mean(np.abs(s - _median(s)) <= thin / 2.0) >= _ONE_FACE_SHARE)
+    return _BoxFaces(out_lo, out_hi, face_lo, face_hi, observed)
 
 
 def _within(local: np.ndarray, k: int, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -1166,7 +1132,7 @@ def _box_primitive(p: np.ndarray, axes: np.ndarray, cfg: _BoxConfig) -> Primitiv
     f = _box_faces(local, cfg)
     centre_local = (f.lo + f.hi) / 2.0
     size = f.hi - f.lo
-    o = np.abs(local - (f.fit_lo + f.fit_hi) / 2.0) - (f.fit_hi - f.fit_lo) / 2.0
+    o = np.abs(local - centre_local) - size / 2.0
     return Primitive(
         "box",
         m + axes @ centre_local,

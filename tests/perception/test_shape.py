@@ -534,46 +534,6 @@ def test_box_with_one_visible_face_keeps_its_centre_on_the_face(view: str) -> No
     assert sorted(fit.dims["size_observed"]) == [0.0, 1.0, 1.0]
 
 
-@settings(max_examples=25, deadline=None, database=None)
-@given(
-    width=st.floats(0.025, 0.04),
-    sliver_share=st.floats(0.0, 0.22),
-    sliver_depth=st.floats(0.003, 0.009),
-    seed=SEEDS,
-)
-def test_a_face_with_a_sliver_of_its_side_leaves_the_depth_unobserved(
-    width, sliver_share, sliver_depth, seed
-) -> None:
-    """A bar seen face-on through the noise model (random_urdfs 133, 166, 641, 898): the
-    front face, the first few mm of a side face seen at a grazing angle, and stragglers
-    toward the camera span 6-20 mm in depth, which is not the bar's depth (25-40 mm)."""
-    rng = np.random.default_rng(seed)
-    height, n = 0.12, 1500
-    face_x = 0.05 + width / 2
-    face = np.column_stack(
-        [np.full(n, face_x), rng.uniform(-width / 2, width / 2, n), rng.uniform(0, height, n)]
-    )
-    k = int(n * sliver_share)
-    sliver = np.column_stack(
-        [
-            face_x - rng.uniform(0, sliver_depth, k),
-            np.full(k, width / 2),
-            rng.uniform(0, height, k),
-        ]
-    )
-    m = n // 20
-    toward_camera = face[:m] + np.array([1.0, 0.0, 0.0]) * rng.uniform(0, 0.008, (m, 1))
-    points = noisy(np.concatenate([face, sliver, toward_camera]), rng)
-    fit = fit_box(points, UP)
-    depth_axis = int(np.argmax(np.abs(fit.axes[0, :])))
-    assert fit.dims["size_observed"][depth_axis] == 0.0
-    # The centre stays on the face (the depth behind it is for the caller to assume), and
-    # the face is explained: fit_best keeps the box.
-    assert abs(fit.centre[0] - face_x) <= 1.5 * MM
-    assert fit.rms_m <= 3 * MM
-    assert fit_best(points, UP, np.array([0.4, 0.0, 0.1])).kind == "box"
-
-
 # --------------------------------------------------------------------------------------------
 # fit_best
 
