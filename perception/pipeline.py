@@ -817,14 +817,14 @@ _FACE_BAND_M = 0.003
 
 def _depth_unmeasured_face_on(prim, points: np.ndarray, up: np.ndarray | None, view: np.ndarray):
     """A box seen face-on whose depth along the line of sight came out shorter than its
-    width, as the depth of that face with its depth unobserved (`size_observed` 0, the centre
-    on the face), for `_complete_unseen` to fill in with the square footprint.
+    width, as that face alone: its depth unobserved (`size_observed` 0, size 0, the centre on
+    the face), for `_complete_unseen` to fill in with the square footprint.
 
     The noise model leaves a face seen head-on with a sliver of a side face seen at a grazing
     angle and stragglers at the silhouette, 6-20 mm off it; the box fit measures its depth
     there and finds the face's thickness more than `thin_m`, so it takes that span for the
     depth. Bars about 30 mm square stood on end (random_urdfs 133, 166, 641, 898) came out
-    5-17 mm deep, their centres 9-15 mm toward the camera. A depth seen to be as deep as the
+    5-19 mm deep, their centres 6.5-15 mm toward the camera. A depth seen to be as deep as the
     box is wide, or more, is kept (the block from the front at a 10-15 deg yaw: 70-80 % of
     its points on its 45 mm face, its whole side spanning the 60 mm depth); so is any box
     not seen face-on (blocks and cubes on two or three faces put at most 62 % of their
@@ -854,7 +854,11 @@ def _depth_unmeasured_face_on(prim, points: np.ndarray, up: np.ndarray | None, v
     # can see), wherever the stragglers toward the camera put the fitted box's near end.
     size[j] = 0.0
     seen[j] = 0.0
-    dims = {**prim.dims, "size_m": tuple(float(v) for v in size), "size_observed": tuple(seen)}
+    dims = {
+        **prim.dims,
+        "size_m": tuple(float(v) for v in size),
+        "size_observed": tuple(float(v) for v in seen),
+    }
     return replace(prim, centre=centre + away * face, dims=dims)
 
 
