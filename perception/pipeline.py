@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -651,8 +651,6 @@ def _stand_on_support(
     `max_share` of the side surface it would add was seen through (`seen_through`, the depth
     image). An object that really stands on something else, in view, keeps its height.
     `up` and `offset` are the plane in the hand frame (up . p + offset = 0)."""
-    from dataclasses import replace
-
     if prim.kind not in ("cylinder", "box"):
         return prim
     axes = np.asarray(prim.axes)
@@ -829,8 +827,6 @@ def _depth_unmeasured_face_on(prim, points: np.ndarray, up: np.ndarray | None, v
     its points on its 45 mm face, its whole side spanning the 60 mm depth); so is any box
     not seen face-on (blocks and cubes on two or three faces put at most 62 % of their
     points within _FACE_BAND_M of a face: the perception benchmark's frames)."""
-    from dataclasses import replace
-
     if prim.kind != "box" or up is None or "size_observed" not in prim.dims:
         return prim
     seen = np.asarray(prim.dims["size_observed"], dtype=float).copy()
@@ -873,8 +869,6 @@ def _complete_unseen(
     other horizontal size; with no plane to say which seen size is horizontal, the smaller one)
     and push the centre back from the camera by half of it. Both are
     priors, not measurements: `size_observed` stays 0 so that a planner can tell."""
-    from dataclasses import replace
-
     if prim.kind != "box" or "size_observed" not in prim.dims:
         return prim
     seen = np.asarray(prim.dims["size_observed"], dtype=float)
@@ -911,8 +905,6 @@ def _complete_unseen(
 
 
 def _as_cylinder_if_round(box, points: np.ndarray, vertical: int):
-    from dataclasses import replace
-
     axes = np.asarray(box.axes)
     horiz = [i for i in range(3) if i != vertical]
     size = np.asarray(box.dims["size_m"])
