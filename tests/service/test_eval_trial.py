@@ -13,6 +13,7 @@ import pytest
 from config import load_settings
 from config.o7 import ACTUATED_JOINTS
 from service.eval.judge import tilt_deg
+from service.eval.matrix import cells
 from service.eval.trial import TrialSpec, build_trial_world, run_trial
 
 SETTINGS = load_settings(env={})
@@ -97,6 +98,38 @@ def test_seeded_trials_of_each_kind_succeed(spec: TrialSpec, standing_z: float) 
     if spec.wrist == "planned":
         assert result.plan["wrist"] == "planned"
     # Scored on the frame the executed plan used, however long the grasp took after it.
+    assert result.segmentation is not None and result.segmentation["iou"] > 0.9
+
+
+def _extended_spec(obj: str, seed: int) -> TrialSpec:
+    """The extended set's trial `seed` of `obj`, as `graspd bench grasp` builds it."""
+    (cell,) = [c for c in cells(SETTINGS, extended_objects=(obj,)) if c.table == "extended"]
+    return dataclasses.replace(cell.spec, seed=seed)
+
+
+@pytest.mark.parametrize(
+    "obj, seed",
+    [
+        # One of each kind the extended set holds beyond the catalogue, noise on, at any yaw,
+        # each held (and shaken) in every run of it so far: pybullet_data's 5 cm cube,
+        ("cube_small.urdf", 0),
+        # a random_urdfs bar 3 cm across stood on end (15 cm tall), planned at relaxation 0,
+        ("random_urdfs/606/606.urdf^+y", 1),
+        # and a random_urdfs mesh scaled to a hand's size (no primitive explains it).
+        ("random_urdfs/629/629.obj@0.00846", 0),
+    ],
+    ids=["pybullet-cube-small", "random-urdf-bar", "random-urdf-mesh"],
+)
+def test_seeded_trials_of_the_extended_set_succeed(obj: str, seed: int) -> None:
+    spec = _extended_spec(obj, seed)
+    # Where the object's frame stands before the grasp, by the simulator (meshes and URDFs
+    # have their frames anywhere in them, not at half their height).
+    world, placed, _ = build_trial_world(SETTINGS, spec, "tiny")
+    with world:
+        standing_z = float(world.object_pose(placed[0])[2, 3])
+    result, _ = run_trial(SETTINGS, spec)
+    _assert_held(result, standing_z)
+    assert result.grade == "shaken"
     assert result.segmentation is not None and result.segmentation["iou"] > 0.9
 
 
