@@ -78,6 +78,21 @@ def _failures(rows: Sequence[dict[str, Any]]) -> str:
     return ", ".join(f"{k} {v}" for k, v in c.most_common()) or "none"
 
 
+def _planned_on(row: dict[str, Any]) -> str:
+    """What the executed plan stood on, for a failed trial's line: the target model's
+    primitive and which touching fingers' contacts lay on perceived points. Empty without a
+    plan, or for a record written before the trial kept it."""
+    plan = row.get("plan") or {}
+    if plan.get("model") is None or not plan.get("fingers"):
+        return ""
+    seen = [f for f in plan["fingers"] if f in plan.get("seen", [])]
+    model = "the points alone" if plan["model"] == "none" else f"a {plan['model']}"
+    return (
+        f" (planned on {model}; contacts on seen points: "
+        f"{', '.join(seen) if seen else 'none'} of {', '.join(plan['fingers'])})"
+    )
+
+
 def _by_cell(rows: Sequence[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
     cells: dict[str, list[dict[str, Any]]] = {}
     for r in rows:
@@ -284,7 +299,9 @@ def build_report(
     if failed:
         lines += ["Each failed trial:", ""]
         for r in failed:
-            lines.append(f"- `{r['key']}`: {r.get('failure')}: {r.get('detail', '')}")
+            lines.append(
+                f"- `{r['key']}`: {r.get('failure')}: {r.get('detail', '')}{_planned_on(r)}"
+            )
         lines.append("")
 
     guided = [r for r in rows if r.get("guided_moves_mm") or r.get("guided_reasks")]

@@ -260,6 +260,7 @@ class _Record:
     plans: list[dict[str, Any]] = field(default_factory=list)
     executed: Any = None  # the plan being executed (the last accepted)
     executed_stamp: int | None = None
+    executed_model: str | None = None  # the primitive its target model had ("none": points)
     plan_world_T_hand: np.ndarray | None = None
     table_contact_s: float | None = None
     terminal: dict[str, Any] | None = None
@@ -439,6 +440,8 @@ class _Trial:
         if result.ok:
             self.rec.executed = result
             self.rec.executed_stamp = int(scene.stamp_ns)
+            target = scene.target
+            self.rec.executed_model = None if target is None else str(target.primitive_hand.kind)
             # Pinned: the kept frames roll over (8 of them, 1.6 s at 5 Hz) before the grasp
             # ends, and this is the one the trial is scored on.
             self.pinned = self.recent.get(int(scene.stamp_ns))
@@ -963,6 +966,12 @@ def run_trial(
                 if plan is None
                 else [f for f, fp in plan.fingers.items() if fp.touching],
                 "failures": [p["code"] for p in rec.plans if not p["ok"]],
+                "model": rec.executed_model,
+                # Touching fingers whose contact lies on perceived points (else on the
+                # model's envelope where the camera saw nothing).
+                "seen": []
+                if plan is None
+                else [f for f, fp in plan.fingers.items() if fp.touching and fp.seen],
                 "contacts_hand": _touching(plan, "contact_hand", 6),
                 "normals_hand": _touching(plan, "normal_hand", 4),
             },

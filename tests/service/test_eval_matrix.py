@@ -184,3 +184,55 @@ def test_the_report_counts_the_trials_whose_object_was_knocked_over(tmp_path: Pa
     text = build_report(rows, None, tmp_path, "graspd bench grasp (test)").read_text()
     assert "before holding it in 2 trial(s); 1 of them ended held all the same." in text
     assert "| knocked_over | 1 |" in text
+
+
+def test_a_failed_trials_line_says_what_model_its_plan_stood_on(tmp_path: Path) -> None:
+    base = {"cell": "mesh/front/realsense", "table": "extended", "timings_ms": {}}
+    plan = {"fingers": ["thumb", "middle", "ring"], "seen": ["ring", "thumb"]}
+    rows = [
+        {
+            **base,
+            "key": "mesh#0",
+            "success": False,
+            "failure": "dropped",
+            "detail": "fell",
+            "plan": {**plan, "model": "box"},
+        },
+        {
+            **base,
+            "key": "mesh#1",
+            "success": False,
+            "failure": "dropped",
+            "detail": "fell",
+            "plan": {**plan, "model": "none", "seen": []},
+        },
+        # A record from before the trial kept the model, and a trial that planned nothing.
+        {
+            **base,
+            "key": "mesh#2",
+            "success": False,
+            "failure": "dropped",
+            "detail": "fell",
+            "plan": {"fingers": ["thumb", "ring"]},
+        },
+        {
+            **base,
+            "key": "mesh#3",
+            "success": False,
+            "failure": "no_plan",
+            "detail": "none",
+            "plan": {"fingers": [], "model": None, "seen": []},
+        },
+    ]
+    lines = build_report(rows, None, tmp_path, "graspd bench grasp (test)").read_text()
+    lines = lines.splitlines()
+    assert (
+        "- `mesh#0`: dropped: fell (planned on a box; contacts on seen points: thumb, ring of "
+        "thumb, middle, ring)" in lines
+    )
+    assert (
+        "- `mesh#1`: dropped: fell (planned on the points alone; contacts on seen points: none "
+        "of thumb, middle, ring)" in lines
+    )
+    assert "- `mesh#2`: dropped: fell" in lines
+    assert "- `mesh#3`: no_plan: none" in lines

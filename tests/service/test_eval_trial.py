@@ -131,6 +131,10 @@ def test_seeded_trials_of_the_extended_set_succeed(obj: str, seed: int) -> None:
     _assert_held(result, standing_z)
     assert result.grade == "shaken"
     assert result.segmentation is not None and result.segmentation["iou"] > 0.9
+    # The record says what the plan stood on: pybullet_data's cube is a box.
+    if obj == "cube_small.urdf":
+        assert result.plan["model"] == "box"
+    assert set(result.plan["seen"]) <= set(result.plan["fingers"])
 
 
 def test_the_small_sphere_is_squeezed_across_not_pressed_onto_the_table() -> None:
