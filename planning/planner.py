@@ -52,6 +52,7 @@ import numpy as np
 
 from config.schema import PlanningSettings
 from perception.types import ObjectModel, Plane, Primitive, SceneModel
+from planning import side_reach
 from planning.closing import close_limits
 from planning.collision import PALM, TARGET, TARGET_PRIMITIVE, CollisionScene, plane_to_hand
 from planning.completion import completed_extent
@@ -339,10 +340,11 @@ class GraspPlanner:
                 # Off-centre and no grasp from here: moving the hand is what would help.
                 return self._out_of_reach(offset, timings, "and no grasp was found from here")
             detail = "; ".join(f"{f}: {r}" for f, r in reasons.items() if r)
+            low = self._too_low_for_the_side(scene.target, plane_hand, q0, request.wrist)
             return NoFeasibleGrasp(
                 "no collision-free grasp with the thumb against the fingers was found, the "
-                f"shape-based fallback included ({detail or 'every set conflicted'}): move the "
-                "hand or the object and try again",
+                f"shape-based fallback included ({detail or 'every set conflicted'}): "
+                + (low or "move the hand or the object and try again"),
                 timings,
                 finger_reasons=reasons,
             )
@@ -410,6 +412,27 @@ class GraspPlanner:
         )
 
     # --- stages ----------------------------------------------------------------------------
+
+    def _too_low_for_the_side(
+        self, target: ObjectModel, plane_hand: Plane | None, q0: np.ndarray, wrist: str
+    ) -> str | None:
+        """Why moving the fixed hand will not help, when at most two curl fingers reach below
+        the object's top edge from where the hand is (`planning.side_reach`); else None."""
+        if plane_hand is None or wrist != "fixed":
+            return None
+        floors = side_reach.finger_floors_m(self.model, q0, plane_hand)
+        top = side_reach.object_top_m(target.points_hand, plane_hand)
+        below = side_reach.fingers_below_top(floors, top, self.settings.params.grasp.rim_depth_m)
+        if len(below) > 2:
+            return None
+        nearest = min((f for f in floors if f not in below), key=floors.__getitem__)
+        reach = " and ".join(below) if below else "no finger"
+        return (
+            f"the object stands too low for this hand's grasp from the side: only {reach} "
+            f"reach below its top from this height of the hand (its top {top * 1e3:.0f} mm "
+            f"above the support, the {nearest} finger's lowest point {floors[nearest] * 1e3:.0f} "
+            "mm), and no grasp from above is planned"
+        )
 
     def _out_of_reach(self, offset: np.ndarray, timings: dict[str, float], why: str) -> OutOfReach:
         distance = float(np.linalg.norm(offset))

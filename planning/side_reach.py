@@ -1,0 +1,49 @@
+"""Which curl fingers reach below an object's top from where the hand is.
+
+The hand grasps from the side: in the handshake pose its fingers close across the object at
+the heights their links stand at, index highest, pinky lowest. An object shorter than the
+hand faces only the lower fingers with its sides; the others close over its top. Four of the
+extended set's meshes (random_urdfs/389, 394, 642, 882, 55-62 mm tall) leave only the ring
+and the pinky: their grasps come out "no plan" wherever they stand, since moving the hand
+sideways or turning it about the vertical changes nothing of this, and it cannot go lower
+than the table allows. Said so in the answer, the person knows that moving the hand around
+will not help.
+
+Pure: arrays in, numbers out, in the hand frame.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from perception.types import Plane
+from planning.hand_model import HandModel
+
+CURL_FINGERS = ("index", "middle", "ring", "pinky")
+
+
+def finger_floors_m(model: HandModel, q_act: np.ndarray, plane: Plane) -> dict[str, float]:
+    """Per curl finger, the height above `plane` of the lowest point of its links' capsules
+    at the joint angles `q_act` (metres; negative below the plane)."""
+    poses = model.frame_poses(q_act)
+    out: dict[str, float] = {}
+    for finger in CURL_FINGERS:
+        links = model.fingers[finger].links
+        lowest = np.inf
+        for i, a, b, r in model.link_capsules(links):
+            T = poses[links[i]]
+            ends = np.stack([a, b]) @ T[:3, :3].T + T[:3, 3]
+            lowest = min(lowest, float(plane.signed_distance(ends).min()) - r)
+        out[finger] = lowest
+    return out
+
+
+def object_top_m(points: np.ndarray, plane: Plane) -> float:
+    """The height above `plane` of the highest of the object's (N, 3) points (metres)."""
+    return float(plane.signed_distance(np.asarray(points, dtype=np.float64)).max())
+
+
+def fingers_below_top(floors: dict[str, float], top_m: float, depth_m: float) -> tuple[str, ...]:
+    """The curl fingers whose lowest point stands at least `depth_m` below the top: those
+    that can touch the object's side below its top edge (`planning.rim`'s depth)."""
+    return tuple(f for f in CURL_FINGERS if floors[f] <= top_m - depth_m)

@@ -1,0 +1,138 @@
+"""Which fingers reach below an object's top (`planning.side_reach`), against pybullet's own
+collision geometry of the hand over the simulator's table, and the planner's answer for an
+object too short for the side grasp, against the mesh's true top."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import open3d as o3d
+import pybullet as pb
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from config import load_settings
+from perception.types import Plane
+from planning.grasp_types import NoFeasibleGrasp
+from planning.hand_model import HandModel
+from planning.side_reach import (
+    CURL_FINGERS,
+    finger_floors_m,
+    fingers_below_top,
+    object_top_m,
+)
+from sim.world import SimWorld
+from tests.planning.test_planner import make_planner, perceive_shot
+
+SETTINGS = load_settings(env={})
+MODEL = HandModel.from_urdf(SETTINGS.hand.urdf, SETTINGS.hand.side)
+
+
+@pytest.fixture(scope="module")
+def world():
+    w = SimWorld(SETTINGS, renderer="tiny")
+    try:
+        yield w
+    finally:
+        w.close()
+
+
+def _table_in_hand(world_T_hand: np.ndarray, table_z: float = 0.0) -> Plane:
+    """The table top (world z = table_z, normal up) in the hand frame."""
+    R, t = world_T_hand[:3, :3], world_T_hand[:3, 3]
+    n = R.T @ np.array([0.0, 0.0, 1.0])
+    return Plane(n, float(t[2] - table_z), 0)
+
+
+def _pybullet_floor(world: SimWorld, finger: str) -> float:
+    """The finger's lowest point above the table by pybullet's closest points of its links'
+    collision shapes (the URDF's cylinders and spheres) to the table's box."""
+    c = world._c
+    best = np.inf
+    for link in MODEL.fingers[finger].links:
+        idx = world._link_index[link]
+        for p in pb.getClosestPoints(world.hand, world.table, 0.5, linkIndexA=idx, **c):
+            best = min(best, p[8])
+    return float(best)
+
+
+def _pose_hand(world: SimWorld, q_act: np.ndarray) -> None:
+    by_name = dict(zip(MODEL.joint_names, MODEL.full_q(q_act), strict=True))
+    for name, j in world._joint_index.items():
+        pb.resetJointState(world.hand, j, by_name[name], **world._c)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.floats(0.0, 1.0), min_size=7, max_size=7))
+def test_finger_floors_agree_with_pybullets_geometry(world: SimWorld, u: list[float]) -> None:
+    q = MODEL.lower_act + np.asarray(u) * (MODEL.upper_act - MODEL.lower_act)
+    _pose_hand(world, q)
+    floors = finger_floors_m(MODEL, q, _table_in_hand(world.world_T_hand_nominal))
+    for finger in CURL_FINGERS:
+        # Within pybullet's collision margin, and the model's capsules round the shafts'
+        # proximal ends, which the URDF's cylinders do not.
+        expected = _pybullet_floor(world, finger)
+        assert floors[finger] == pytest.approx(expected, abs=1.5e-3), finger
+
+
+def test_the_handshake_hands_fingers_stand_index_highest(world: SimWorld) -> None:
+    q = MODEL.neutral()
+    _pose_hand(world, q)
+    floors = finger_floors_m(MODEL, q, _table_in_hand(world.world_T_hand_nominal))
+    assert [floors[f] for f in CURL_FINGERS] == sorted(
+        (floors[f] for f in CURL_FINGERS), reverse=True
+    )
+    # An object whose top stands between the middle's and the ring's lowest points faces the
+    # ring and the pinky only, a rim's depth below its top or more.
+    top = 0.5 * (floors["middle"] + floors["ring"]) + 0.006
+    assert fingers_below_top(floors, top, 0.006) == ("ring", "pinky")
+    points = np.array([[0.1, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    plane = Plane(np.array([1.0, 0.0, 0.0]), 0.02, 0)
+    assert object_top_m(points, plane) == pytest.approx(0.12)
+
+
+def test_a_mesh_shorter_than_the_hand_is_answered_too_low_for_the_side() -> None:
+    """random_urdfs/882 (as the extended set scales it) at the nominal layout: no plan, and
+    the answer says why moving the hand will not help. The statement is checked against the
+    truth: the mesh's own top by the simulator's pose stands below the middle finger and
+    above the ring's lowest point."""
+    obj_spec = "random_urdfs/882/882.obj@0.00876"
+    scene, truth = perceive_shot(SETTINGS, objects=(obj_spec,))
+    planner = make_planner(SETTINGS, roomy=True)
+    q0 = planner.model.neutral()
+    result = planner.plan(scene, q0)
+    assert isinstance(result, NoFeasibleGrasp), result
+    assert "too low for this hand's grasp from the side" in result.reason, result.reason
+    assert "only ring and pinky reach below its top" in result.reason, result.reason
+
+    obj = truth["objects"][0]
+    mesh = o3d.io.read_triangle_mesh(obj["shape"]["path"])
+    mesh.scale(0.00876, center=np.zeros(3))
+    mesh.transform(np.asarray(truth["world_T_hand"]) @ np.asarray(obj["hand_T_obj"]))
+    true_top = float(np.asarray(mesh.vertices)[:, 2].max()) - truth["table_top_z_world"]
+    table = _table_in_hand(np.asarray(truth["world_T_hand"]), truth["table_top_z_world"])
+    floors = finger_floors_m(MODEL, q0, table)
+    assert floors["ring"] < true_top - 0.006 < floors["middle"], (true_top, floors)
+    # The perceived top the answer quotes is the true one within the depth noise and voxels.
+    quoted = float(re.search(r"\(its top (\d+) mm above", result.reason).group(1)) / 1e3
+    assert quoted == pytest.approx(true_top, abs=0.01)
+
+
+def test_a_tall_object_or_a_planned_wrist_keeps_the_ordinary_advice() -> None:
+    planner = make_planner(SETTINGS)
+    q0 = planner.model.neutral()
+    scene, _ = perceive_shot(SETTINGS, objects=("cylinder",))
+    plane = _table_in_hand(planner_world_T_hand())
+    assert planner._too_low_for_the_side(scene.target, plane, q0, "fixed") is None
+    short, _ = perceive_shot(SETTINGS, objects=("random_urdfs/882/882.obj@0.00876",))
+    assert planner._too_low_for_the_side(short.target, plane, q0, "fixed") is not None
+    # A planned wrist chooses the hand's height itself: no claim about "this height".
+    assert planner._too_low_for_the_side(short.target, plane, q0, "planned") is None
+    assert planner._too_low_for_the_side(short.target, None, q0, "fixed") is None
+
+
+def planner_world_T_hand() -> np.ndarray:
+    with SimWorld(SETTINGS, renderer="tiny") as w:
+        return w.world_T_hand_nominal.copy()
