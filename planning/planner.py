@@ -428,7 +428,7 @@ class GraspPlanner:
         nearest = min((f for f in floors if f not in below), key=floors.__getitem__)
         reach = " and ".join(below) if below else "no finger"
         return (
-            f"the object stands too low for this hand's grasp from the side: only {reach} "
+            f"{side_reach.TOO_LOW_FOR_THE_SIDE}: only {reach} "
             f"reach below its top from this height of the hand (its top {top * 1e3:.0f} mm "
             f"above the support, the {nearest} finger's lowest point {floors[nearest] * 1e3:.0f} "
             "mm), and no grasp from above is planned"

@@ -14,12 +14,18 @@ Pure: arrays in, numbers out, in the hand frame.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from perception.types import Plane
-from planning.hand_model import HandModel
+if TYPE_CHECKING:
+    from perception.types import Plane
+    from planning.hand_model import HandModel
 
 CURL_FINGERS = ("index", "middle", "ring", "pinky")
+# How the planner's no-plan answer begins its explanation (`GraspPlanner`); the evaluation's
+# report counts the answers that gave it.
+TOO_LOW_FOR_THE_SIDE = "the object stands too low for this hand's grasp from the side"
 
 
 def finger_floors_m(model: HandModel, q_act: np.ndarray, plane: Plane) -> dict[str, float]:

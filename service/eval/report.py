@@ -15,6 +15,7 @@ import numpy as np
 
 from config import load_settings
 from config.schema import EvalSettings
+from planning.side_reach import TOO_LOW_FOR_THE_SIDE as TOO_LOW
 from service.eval import pictures
 from service.eval.stats import rate_text, wilson
 
@@ -287,6 +288,17 @@ def build_report(
     else:
         lines.append("No trial failed.")
     lines.append("")
+    too_low = [
+        r for r in rows if r.get("failure") == "no_plan" and TOO_LOW in (r.get("detail") or "")
+    ]
+    if too_low:
+        objects = sorted({r["cell"].split("/front")[0] for r in too_low})
+        lines += [
+            f"Of the {reasons['no_plan']} `no_plan` failures, {len(too_low)} ended on the answer "
+            f'"{TOO_LOW}" (at most two fingers reach below the top from where the hand was): '
+            f"{', '.join(objects)}.",
+            "",
+        ]
     knocked = [r for r in rows if r.get("knocked_over")]
     if knocked:
         held = sum(1 for r in knocked if r.get("success"))

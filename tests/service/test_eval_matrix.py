@@ -236,3 +236,36 @@ def test_a_failed_trials_line_says_what_model_its_plan_stood_on(tmp_path: Path) 
     )
     assert "- `mesh#2`: dropped: fell" in lines
     assert "- `mesh#3`: no_plan: none" in lines
+
+
+def test_the_report_counts_the_answers_too_low_for_the_side_grasp(tmp_path: Path) -> None:
+    from planning.side_reach import TOO_LOW_FOR_THE_SIDE
+
+    def no_plan(key: str, cell: str, why: str) -> dict:
+        return {
+            "cell": cell,
+            "table": "extended",
+            "timings_ms": {},
+            "key": key,
+            "success": False,
+            "failure": "no_plan",
+            "detail": why,
+        }
+
+    low = f"no grasp (index: it closes fully): {TOO_LOW_FOR_THE_SIDE}: only ring and pinky"
+    rows = [
+        no_plan("a#0", "random_urdfs/882/882.obj@0.00876/front/realsense", low),
+        no_plan("a#1", "random_urdfs/882/882.obj@0.00876/front/realsense", low),
+        no_plan("b#0", "random_urdfs/394/394.obj@0.00903/front/realsense", low),
+        no_plan("c#0", "bar/front/realsense", "no grasp (every set conflicted): move the hand"),
+        {**no_plan("d#0", "bar/front/realsense", low), "failure": "dropped"},
+    ]
+    text = build_report(rows, None, tmp_path, "graspd bench grasp (test)").read_text()
+    assert (
+        f'Of the 4 `no_plan` failures, 3 ended on the answer "{TOO_LOW_FOR_THE_SIDE}" (at most '
+        "two fingers reach below the top from where the hand was): "
+        "random_urdfs/394/394.obj@0.00903, random_urdfs/882/882.obj@0.00876." in text
+    )
+    rows = rows[3:]
+    text = build_report(rows, None, tmp_path, "graspd bench grasp (test)").read_text()
+    assert "ended on the answer" not in text
