@@ -426,10 +426,10 @@ class GraspPlanner:
         if len(below) > 2:
             return None
         nearest = min((f for f in floors if f not in below), key=floors.__getitem__)
-        reach = " and ".join(below) if below else "no finger"
+        reach = f"only {' and '.join(below)} reach" if below else "no finger reaches"
         return (
-            f"{side_reach.TOO_LOW_FOR_THE_SIDE}: only {reach} "
-            f"reach below its top from this height of the hand (its top {top * 1e3:.0f} mm "
+            f"{side_reach.TOO_LOW_FOR_THE_SIDE}: {reach} "
+            f"below its top from this height of the hand (its top {top * 1e3:.0f} mm "
             f"above the support, the {nearest} finger's lowest point {floors[nearest] * 1e3:.0f} "
             "mm), and no grasp from above is planned"
         )

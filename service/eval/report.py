@@ -292,7 +292,7 @@ def build_report(
         r for r in rows if r.get("failure") == "no_plan" and TOO_LOW in (r.get("detail") or "")
     ]
     if too_low:
-        objects = sorted({r["cell"].split("/front")[0] for r in too_low})
+        objects = sorted({r["cell"].rsplit("/", 2)[0] for r in too_low})  # OBJECT/camera/noise
         lines += [
             f"Of the {reasons['no_plan']} `no_plan` failures, {len(too_low)} ended on the answer "
             f'"{TOO_LOW}" (at most two fingers reach below the top from where the hand was): '
