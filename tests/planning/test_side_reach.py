@@ -120,19 +120,14 @@ def test_a_mesh_shorter_than_the_hand_is_answered_too_low_for_the_side() -> None
     assert quoted == pytest.approx(true_top, abs=0.01)
 
 
-def test_a_tall_object_or_a_planned_wrist_keeps_the_ordinary_advice() -> None:
+def test_a_tall_object_or_a_planned_wrist_keeps_the_ordinary_advice(world: SimWorld) -> None:
     planner = make_planner(SETTINGS)
     q0 = planner.model.neutral()
     scene, _ = perceive_shot(SETTINGS, objects=("cylinder",))
-    plane = _table_in_hand(planner_world_T_hand())
+    plane = _table_in_hand(world.world_T_hand_nominal)
     assert planner._too_low_for_the_side(scene.target, plane, q0, "fixed") is None
     short, _ = perceive_shot(SETTINGS, objects=("random_urdfs/882/882.obj@0.00876",))
     assert planner._too_low_for_the_side(short.target, plane, q0, "fixed") is not None
     # A planned wrist chooses the hand's height itself: no claim about "this height".
     assert planner._too_low_for_the_side(short.target, plane, q0, "planned") is None
     assert planner._too_low_for_the_side(short.target, None, q0, "fixed") is None
-
-
-def planner_world_T_hand() -> np.ndarray:
-    with SimWorld(SETTINGS, renderer="tiny") as w:
-        return w.world_T_hand_nominal.copy()
