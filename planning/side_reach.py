@@ -18,6 +18,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from planning.collision import CollisionScene
+
 if TYPE_CHECKING:
     from perception.types import Plane
     from planning.hand_model import HandModel
@@ -29,19 +31,16 @@ TOO_LOW_FOR_THE_SIDE = "the object stands too low for this hand's grasp from the
 
 
 def finger_floors_m(model: HandModel, q_act: np.ndarray, plane: Plane) -> dict[str, float]:
-    """Per curl finger, the height above `plane` of the lowest point of its links' capsules
-    at the joint angles `q_act` (metres; negative below the plane)."""
-    poses = model.frame_poses(q_act)
-    out: dict[str, float] = {}
-    for finger in CURL_FINGERS:
-        links = model.fingers[finger].links
-        lowest = np.inf
-        for i, a, b, r in model.link_capsules(links):
-            T = poses[links[i]]
-            ends = np.stack([a, b]) @ T[:3, :3].T + T[:3, 3]
-            lowest = min(lowest, float(plane.signed_distance(ends).min()) - r)
-        out[finger] = lowest
-    return out
+    """Per curl finger, the height above `plane` of the lowest point of its links (the
+    URDF's collision shapes, by the collision model's exact plane gaps) at the joint angles
+    `q_act` (metres; 0 when a link touches or crosses the plane)."""
+    scene = CollisionScene(model, plane_hand=plane)
+    return {
+        finger: min(
+            c.distance_m for c in scene.link_distances(q_act, model.fingers[finger].links).values()
+        )
+        for finger in CURL_FINGERS
+    }
 
 
 def object_top_m(points: np.ndarray, plane: Plane) -> float:

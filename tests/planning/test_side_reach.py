@@ -71,8 +71,7 @@ def test_finger_floors_agree_with_pybullets_geometry(world: SimWorld, u: list[fl
     _pose_hand(world, q)
     floors = finger_floors_m(MODEL, q, _table_in_hand(world.world_T_hand_nominal))
     for finger in CURL_FINGERS:
-        # Within pybullet's collision margin, and the model's capsules round the shafts'
-        # proximal ends, which the URDF's cylinders do not.
+        # The same URDF shapes; pybullet's collision margin leaves up to a millimetre.
         expected = _pybullet_floor(world, finger)
         assert floors[finger] == pytest.approx(expected, abs=1.5e-3), finger
 
