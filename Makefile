@@ -11,6 +11,9 @@ STAMP := $(VENV)/.graspd-installed
 DEB_PACKAGES := libusb-1.0-0 libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri
 # pytest arguments; `make test-all` also runs the trials marked slow.
 PYTEST_ARGS ?= -m "not slow"
+# Two workers (pytest-xdist) for the two cores the suite is measured on; the tests that start
+# daemons or simulators share one of them, one after another (tests/conftest.py).
+PYTEST_WORKERS ?= -n 2 --dist loadgroup
 
 .PHONY: demo test test-all lint bench setup sysdeps clean
 
@@ -18,7 +21,7 @@ demo: setup
 	$(VENV)/bin/graspd demo
 
 test: setup
-	$(PY) -m pytest $(PYTEST_ARGS)
+	$(PY) -m pytest $(PYTEST_WORKERS) $(PYTEST_ARGS)
 
 test-all: PYTEST_ARGS :=
 test-all: test

@@ -34,3 +34,28 @@ def graspctl_bin() -> Path:
     path = BIN / "graspctl"
     assert path.exists(), f"console script missing: {path}"
     return path
+
+
+# Tests that start daemons or simulators (real time, several processes each) run one after
+# another on one xdist worker (`make test` runs `-n 2 --dist loadgroup`): two live daemons on
+# a 2-core machine would starve each other's 1 kHz loop and planning budgets. The lock-step
+# tests share the other worker.
+LIVE_MODULES = frozenset(
+    {
+        "tests.service.test_cli",
+        "tests.service.test_daemon",
+        "tests.service.test_daemon_events",
+        "tests.service.test_daemon_faults",
+        "tests.service.test_daemon_restart",
+        "tests.service.test_daemon_systemd",
+        "tests.service.test_graspctl",
+        "tests.service.test_sim_server",
+    }
+)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        module = getattr(item, "module", None)
+        if module is not None and module.__name__ in LIVE_MODULES:
+            item.add_marker(pytest.mark.xdist_group("live"))
