@@ -32,6 +32,7 @@ from service.control.grip import GripController
 from service.control.loop import ControlEvent, ControlLoop, EventKind
 from service.control.poses import pose_reached
 from service.daemon.messages import TargetRef
+from service.eval.approach import APPROACHES, place_above
 from service.eval.judge import KNOCK_PHASES, Carry, GraspOutcome, Knock, Verdict, judge, tilt_deg
 from service.eval.metrics import segmentation_score
 from service.supervisor import GRIPPING, Action, Mode, PlannerLost, Supervisor
@@ -50,7 +51,8 @@ class TrialSpec:
     """What to try. `offset_range_m`: the target is set down at a seeded random offset within
     this of the nominal grasp centre, on the table, away from the palm (Table 2's protocol);
     `yaw_range_deg`: at a seeded yaw within +/- this; `clutter`: this many catalogue objects
-    around it; `force`: a grip level name or newtons (None: the configured default)."""
+    around it; `force`: a grip level name or newtons (None: the configured default);
+    `approach`: where the person holds the hand (`service.eval.approach`)."""
 
     object: str = "cylinder"
     camera: str = "front"
@@ -63,6 +65,7 @@ class TrialSpec:
     mass_kg: float | None = None
     force: str | float | None = None
     shake: bool = True
+    approach: str = "side"
 
     def __post_init__(self) -> None:
         if self.camera not in CAMERAS:
@@ -71,6 +74,8 @@ class TrialSpec:
             raise ValueError(f"noise must be none or realsense, got {self.noise!r}")
         if self.wrist not in WRIST:
             raise ValueError(f"wrist must be fixed or planned, got {self.wrist!r}")
+        if self.approach not in APPROACHES:
+            raise ValueError(f"approach must be side or above, got {self.approach!r}")
         if not (isinstance(self.seed, int) and self.seed >= 0):
             raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
         if not (math.isfinite(self.offset_range_m) and 0.0 <= self.offset_range_m <= 0.3):
@@ -201,7 +206,8 @@ def build_trial_world(settings: GraspdSettings, spec: TrialSpec, renderer: str |
     within `eval.clearance_m` of the hand (a person sets an object down clear of the hand).
     An object too large for any of LAYOUT_DRAWS draws to keep clear (wide_block at some
     yaws) is set down as the first draw, farther from the palm in LAYOUT_PUSH_M steps, as a
-    person would."""
+    person would. With `spec.approach == "above"` the hand is then held palm down over the
+    target (`service.eval.approach.place_above`, which raises ValueError where it cannot)."""
     import pybullet as pb
 
     from sim.scene import build_scene
@@ -220,6 +226,14 @@ def build_trial_world(settings: GraspdSettings, spec: TrialSpec, renderer: str |
             for obj in placed
         )
         if clear:
+            if spec.approach == "above":
+                # The same layout as from the side (the same seeds set the object down in
+                # the same place); then the person turns the hand over it.
+                try:
+                    place_above(world, placed[0], settings, spec.camera)
+                except ValueError:
+                    world.close()
+                    raise
             return world, placed, request
         world.close()
     raise ValueError(

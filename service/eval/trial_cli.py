@@ -51,6 +51,13 @@ def add_parser(sub: argparse._SubParsersAction, add_config_args, func) -> None:
         default="fixed",
         help="fixed: the fingers only, from where the hand is; planned: the wrist moves too",
     )
+    p.add_argument(
+        "--approach",
+        choices=["side", "above"],
+        default="side",
+        help="side: the handshake pose in front of the object; above: the hand held palm down "
+        "over it (a camera on the hand must stay above the table: not the front one)",
+    )
     p.add_argument("--clutter", type=int, default=0, metavar="K", help="K objects around it")
     p.add_argument("--mass", type=float, default=None, metavar="KG", help="the target's mass")
     p.add_argument(
@@ -87,6 +94,7 @@ def spec_of(args: argparse.Namespace):
         mass_kg=args.mass,
         force=_force(args.force),
         shake=not args.no_shake,
+        approach=args.approach,
     )
 
 
@@ -110,7 +118,10 @@ def run(args: argparse.Namespace, settings) -> int:
         print(json.dumps(d, indent=2))
         return 0 if result.success else 1
     verdict = "SUCCESS" if result.success else f"FAILURE: {result.failure}"
-    print(f"{spec.object} / {spec.camera} / noise {spec.noise} / wrist {spec.wrist}: {verdict}")
+    print(
+        f"{spec.object} / {spec.camera} / noise {spec.noise} / wrist {spec.wrist} / approach "
+        f"{spec.approach}: {verdict}"
+    )
     print(f"  {result.detail}")
     print(
         f"  grade {result.grade}; offset {_fmt(result.offset_m[0] * 1e3, ' mm', 1)}, "
