@@ -417,10 +417,11 @@ class GraspPlanner:
         self, target: ObjectModel, plane_hand: Plane | None, q0: np.ndarray, wrist: str
     ) -> str | None:
         """Why moving the fixed hand will not help, when at most two curl fingers reach below
-        the object's top edge from where the hand is (`planning.side_reach`); else None."""
+        the object's top edge as they close from where the hand is (`planning.side_reach`);
+        else None."""
         if plane_hand is None or wrist != "fixed":
             return None
-        floors = side_reach.finger_floors_m(self.model, q0, plane_hand)
+        floors = side_reach.sweep_floors_m(self.model, q0, plane_hand)
         top = side_reach.object_top_m(target.points_hand, plane_hand)
         below = side_reach.fingers_below_top(floors, top, self.settings.params.grasp.rim_depth_m)
         if len(below) > 2:

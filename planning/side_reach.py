@@ -7,7 +7,9 @@ extended set's meshes (random_urdfs/389, 394, 642, 882, 55-62 mm tall) leave onl
 and the pinky: their grasps come out "no plan" wherever they stand, since moving the hand
 sideways or turning it about the vertical changes nothing of this, and it cannot go lower
 than the table allows. Said so in the answer, the person knows that moving the hand around
-will not help.
+will not help. Reach is judged over each finger's closing (`sweep_floors_m`): a hand turned
+palm down over such an object (`graspd trial --approach above`) reaches it as its fingers
+close, though they stand above its top while open, and gets the ordinary answer.
 
 Pure: arrays in, numbers out, in the hand frame.
 """
@@ -41,6 +43,33 @@ def finger_floors_m(model: HandModel, q_act: np.ndarray, plane: Plane) -> dict[s
         )
         for finger in CURL_FINGERS
     }
+
+
+# Each curl finger's closing joint is sampled this many times from where it is to its limit
+# (about 9 mm apart at a fingertip).
+SWEEP_SAMPLES = 16
+
+
+def sweep_floors_m(model: HandModel, q_act: np.ndarray, plane: Plane) -> dict[str, float]:
+    """Per curl finger, the lowest its links come above `plane` while it closes from `q_act`
+    to its joint limit (`finger_floors_m` at SWEEP_SAMPLES points of the way). In the
+    handshake pose a finger curls across the support, at the height it stands at; a hand
+    turned towards the support (palm down) reaches lower as it closes, and its fingers'
+    heights at `q_act` say nothing of what they can reach."""
+    scene = CollisionScene(model, plane_hand=plane)
+    q_act = np.asarray(q_act, dtype=float)
+    out: dict[str, float] = {}
+    for finger in CURL_FINGERS:
+        chain = model.fingers[finger]
+        (j,) = chain.actuated_index
+        lowest = np.inf
+        for value in np.linspace(q_act[j], model.upper_act[j], SWEEP_SAMPLES):
+            q = q_act.copy()
+            q[j] = value
+            gaps = scene.link_distances(q, chain.links).values()
+            lowest = min(lowest, min(c.distance_m for c in gaps))
+        out[finger] = float(lowest)
+    return out
 
 
 def object_top_m(points: np.ndarray, plane: Plane) -> float:

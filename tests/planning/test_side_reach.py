@@ -5,6 +5,7 @@ object too short for the side grasp, against the mesh's true top."""
 from __future__ import annotations
 
 import re
+from types import SimpleNamespace
 
 import numpy as np
 import open3d as o3d
@@ -19,10 +20,13 @@ from planning.grasp_types import NoFeasibleGrasp
 from planning.hand_model import HandModel
 from planning.side_reach import (
     CURL_FINGERS,
+    SWEEP_SAMPLES,
     finger_floors_m,
     fingers_below_top,
     object_top_m,
+    sweep_floors_m,
 )
+from service.eval.approach import palm_down
 from sim.world import SimWorld
 from tests.planning.test_planner import make_planner, perceive_shot
 
@@ -83,6 +87,10 @@ def test_the_handshake_hands_fingers_stand_index_highest(world: SimWorld) -> Non
     assert [floors[f] for f in CURL_FINGERS] == sorted(
         (floors[f] for f in CURL_FINGERS), reverse=True
     )
+    # They curl across the table: closing keeps each at the height it stands at.
+    sweep = sweep_floors_m(MODEL, q, _table_in_hand(world.world_T_hand_nominal))
+    for finger in CURL_FINGERS:
+        assert sweep[finger] == pytest.approx(floors[finger], abs=1e-3), finger
     # An object whose top stands between the middle's and the ring's lowest points faces the
     # ring and the pinky only, a rim's depth below its top or more.
     top = 0.5 * (floors["middle"] + floors["ring"]) + 0.006
@@ -130,3 +138,59 @@ def test_a_tall_object_or_a_planned_wrist_keeps_the_ordinary_advice(world: SimWo
     # A planned wrist chooses the hand's height itself: no claim about "this height".
     assert planner._too_low_for_the_side(short.target, plane, q0, "planned") is None
     assert planner._too_low_for_the_side(short.target, None, q0, "fixed") is None
+
+
+def _box_points(world_T_hand: np.ndarray, centre_xy: np.ndarray, height: float) -> np.ndarray:
+    """A 40 mm square box `height` tall standing on the table (world z = 0) at `centre_xy`,
+    as points on its surface in the hand frame."""
+    g = np.linspace(-0.02, 0.02, 9)
+    z = np.linspace(0.0, height, 12)
+    pts = [(x, y, h) for x in g for y in g for h in (0.0, height)]
+    pts += [(x, s, h) for x in g for s in (-0.02, 0.02) for h in z]
+    pts += [(s, y, h) for y in g for s in (-0.02, 0.02) for h in z]
+    world = np.array(pts) + np.array([centre_xy[0], centre_xy[1], 0.0])
+    hand_T_world = np.linalg.inv(world_T_hand)
+    return world @ hand_T_world[:3, :3].T + hand_T_world[:3, 3]
+
+
+def test_a_hand_turned_palm_down_reaches_lower_as_it_closes(world: SimWorld) -> None:
+    """Palm down, the fingers' heights as they stand say nothing of their reach: closing,
+    they come down. Against pybullet's geometry along the same closing; and the planner's
+    too-low answer, given for a 55 mm box in front of the handshake pose, is not given for
+    the same box under the palm-down hand."""
+    q0 = MODEL.neutral()
+    pose = np.eye(4)
+    pose[:3, :3] = palm_down(world.world_T_hand_nominal[:3, :3], SETTINGS.hand.side)
+    pose[:3, 3] = [0.0, 0.0, 0.2]
+    world.place_hand(pose)
+    try:
+        plane = _table_in_hand(pose)
+        here = finger_floors_m(MODEL, q0, plane)
+        sweep = sweep_floors_m(MODEL, q0, plane)
+        for finger in CURL_FINGERS:
+            (j,) = MODEL.fingers[finger].actuated_index
+            expected = np.inf
+            for value in np.linspace(q0[j], MODEL.upper_act[j], SWEEP_SAMPLES):
+                q = q0.copy()
+                q[j] = value
+                _pose_hand(world, q)
+                expected = min(expected, _pybullet_floor(world, finger))
+            assert sweep[finger] == pytest.approx(expected, abs=1.5e-3), finger
+            assert sweep[finger] < here[finger] - 0.05, finger
+    finally:
+        _pose_hand(world, q0)
+        world.place_hand(world.world_T_hand_nominal)
+
+    planner = make_planner(SETTINGS)
+    nominal = world.world_T_hand_nominal
+    centre = (nominal @ np.append(SETTINGS.workspace.nominal_grasp_centre_m, 1.0))[:2]
+    box = SimpleNamespace(points_hand=_box_points(nominal, centre, 0.055))
+    low = planner._too_low_for_the_side(box, _table_in_hand(nominal), q0, "fixed")
+    assert low is not None and "only ring and pinky reach" in low
+    # The same box under the palm-down hand, its open fingers 35 mm over the box's top.
+    gc = np.asarray(SETTINGS.workspace.nominal_grasp_centre_m)
+    pose[:3, 3] = np.append(centre, 0.0) - pose[:3, :3] @ gc
+    pose[2, 3] += 0.09 - min(finger_floors_m(MODEL, q0, _table_in_hand(pose)).values())
+    above = SimpleNamespace(points_hand=_box_points(pose, centre, 0.055))
+    assert min(finger_floors_m(MODEL, q0, _table_in_hand(pose)).values()) == pytest.approx(0.09)
+    assert planner._too_low_for_the_side(above, _table_in_hand(pose), q0, "fixed") is None
