@@ -9,11 +9,13 @@ STAMP := $(VENV)/.graspd-installed
 # EGL renderer plugin opens libEGL and libGL and renders with Mesa's software driver (without
 # them the simulator falls back to its slower tiny renderer).
 DEB_PACKAGES := libusb-1.0-0 libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri
-# pytest arguments; `make test-all` also runs the trials marked slow.
-PYTEST_ARGS ?= -m "not slow"
-# Two workers (pytest-xdist) for the two cores the suite is measured on; the tests that start
-# daemons or simulators share one of them, one after another (tests/conftest.py).
-PYTEST_WORKERS ?= -n 2 --dist loadgroup
+# Which tests: `make test-all` also runs the trials marked slow.
+PYTEST_SELECT ?= not slow
+PYTEST_ARGS ?=
+# The lock-step tests run on two pytest-xdist workers (the two cores the suite is measured
+# on); then the tests that start daemons or the real-time simulator run on their own, one
+# after another, as they would on a quiet machine (tests/conftest.py).
+PYTEST_WORKERS ?= -n 2
 
 .PHONY: demo test test-all lint bench setup sysdeps clean
 
@@ -21,9 +23,10 @@ demo: setup
 	$(VENV)/bin/graspd demo
 
 test: setup
-	$(PY) -m pytest $(PYTEST_WORKERS) $(PYTEST_ARGS)
+	$(PY) -m pytest $(PYTEST_WORKERS) -m "($(PYTEST_SELECT)) and not live" $(PYTEST_ARGS)
+	$(PY) -m pytest -m "($(PYTEST_SELECT)) and live" $(PYTEST_ARGS)
 
-test-all: PYTEST_ARGS :=
+test-all: PYTEST_SELECT := slow or not slow
 test-all: test
 
 lint: setup

@@ -547,7 +547,7 @@ class EvalSettings:
     guided_max_move_m: float = field(metadata=bounds(gt=0.0, le=0.5))
     guided_move_s: float = field(metadata=bounds(gt=0.0, le=10.0))
     guided_table_clearance_m: float = field(metadata=bounds(ge=0.0, le=0.1))
-    above_clearance_m: float = field(metadata=bounds(ge=0.0, le=0.1))
+    above_clearance_m: float = field(metadata=bounds(gt=0.0, le=0.1))
     camera_table_clearance_m: float = field(metadata=bounds(ge=0.0, le=0.1))
     knocked_over_deg: float = field(metadata=bounds(gt=0.0, lt=180.0))
 

@@ -341,6 +341,7 @@ class GraspPlanner:
                 return self._out_of_reach(offset, timings, "and no grasp was found from here")
             detail = "; ".join(f"{f}: {r}" for f, r in reasons.items() if r)
             low = self._too_low_for_the_side(scene.target, plane_hand, q0, request.wrist)
+            timings["total"] = (self._clock() - t0) * 1e3
             return NoFeasibleGrasp(
                 "no collision-free grasp with the thumb against the fingers was found, the "
                 f"shape-based fallback included ({detail or 'every set conflicted'}): "
@@ -421,9 +422,15 @@ class GraspPlanner:
         else None."""
         if plane_hand is None or wrist != "fixed":
             return None
-        floors = side_reach.sweep_floors_m(self.model, q0, plane_hand)
         top = side_reach.object_top_m(target.points_hand, plane_hand)
-        below = side_reach.fingers_below_top(floors, top, self.settings.params.grasp.rim_depth_m)
+        depth = self.settings.params.grasp.rim_depth_m
+        # Closing never lifts a finger above where it starts: the standing floors settle it
+        # cheaply (1 ms against the sweep's 11) when three fingers already reach.
+        standing = side_reach.finger_floors_m(self.model, q0, plane_hand)
+        if len(side_reach.fingers_below_top(standing, top, depth)) > 2:
+            return None
+        floors = side_reach.sweep_floors_m(self.model, q0, plane_hand)
+        below = side_reach.fingers_below_top(floors, top, depth)
         if len(below) > 2:
             return None
         nearest = min((f for f in floors if f not in below), key=floors.__getitem__)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -49,3 +50,13 @@ def look_at(eye: Sequence[float], target: Sequence[float], up: Sequence[float]) 
 HANDSHAKE_LEFT = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 # The right hand's thumb is on its +y side: thumb up means +y_hand = world +z, palm faces +y.
 HANDSHAKE_RIGHT = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+
+
+def palm_down(world_R_hand_side: np.ndarray, side: str) -> np.ndarray:
+    """The handshake pose's rotation turned 90 deg about the forearm (world x, the fingers'
+    direction) so that the palm faces down: the left hand's palm faces -y in the handshake
+    pose, the right's +y."""
+    a = math.pi / 2 if side == "left" else -math.pi / 2
+    c, s = math.cos(a), math.sin(a)
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    return rx @ np.asarray(world_R_hand_side, dtype=float)

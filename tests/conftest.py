@@ -36,10 +36,10 @@ def graspctl_bin() -> Path:
     return path
 
 
-# Tests that start daemons or simulators (real time, several processes each) run one after
-# another on one xdist worker (`make test` runs `-n 2 --dist loadgroup`): two live daemons on
-# a 2-core machine would starve each other's 1 kHz loop and planning budgets. The lock-step
-# tests share the other worker.
+# Tests that start daemons or the real-time simulator (several processes each, on the wall
+# clock). `make test` runs them on their own, one after another, after the lock-step tests
+# have run on two pytest-xdist workers: beside a busy worker on a 2-core machine a daemon's
+# hand state went stale for 251 ms (its fault bound is 250 ms) in one run of three.
 LIVE_MODULES = frozenset(
     {
         "tests.service.test_cli",
@@ -58,4 +58,4 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in items:
         module = getattr(item, "module", None)
         if module is not None and module.__name__ in LIVE_MODULES:
-            item.add_marker(pytest.mark.xdist_group("live"))
+            item.add_marker(pytest.mark.live)

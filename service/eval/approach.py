@@ -13,10 +13,11 @@
 
 from __future__ import annotations
 
-import math
 from typing import TYPE_CHECKING
 
 import numpy as np
+
+from sim.transforms import palm_down
 
 if TYPE_CHECKING:
     from config import GraspdSettings
@@ -24,23 +25,16 @@ if TYPE_CHECKING:
 
 APPROACHES = ("side", "above")
 # Lowering the hand onto its measured gap converges from above (a straight move down shrinks
-# the gap by at most its length); this close is close enough.
+# the gap by at most its length); this close is close enough. It took 3-7 lowerings over the
+# catalogue and the short meshes; more means the geometry is not what the loop assumes.
 _GAP_TOLERANCE_M = 2e-4
 _MAX_LOWERINGS = 12
+_HORIZON_M = 1.0
 
 
-def palm_down(world_R_hand_side: np.ndarray, side: str) -> np.ndarray:
-    """The handshake pose's rotation turned 90 deg about the forearm (world x, the fingers'
-    direction) so that the palm faces down: the left hand's palm faces -y in the handshake
-    pose, the right's +y."""
-    a = math.pi / 2 if side == "left" else -math.pi / 2
-    c, s = math.cos(a), math.sin(a)
-    rx = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-    return rx @ np.asarray(world_R_hand_side, dtype=float)
-
-
-def hand_object_gap_m(world: SimWorld, body: int, horizon_m: float = 1.0) -> float:
-    """The shortest distance between the hand and a body, by the simulator's geometry."""
+def hand_object_gap_m(world: SimWorld, body: int, horizon_m: float = _HORIZON_M) -> float:
+    """The shortest distance between the hand and a body, by the simulator's geometry
+    (`horizon_m` when nothing of the body is that near)."""
     import pybullet as pb
 
     points = pb.getClosestPoints(world.hand, body, horizon_m, physicsClientId=world.client)
@@ -69,10 +63,17 @@ def place_above(
     world.place_hand(pose)
     for _ in range(_MAX_LOWERINGS):
         gap = hand_object_gap_m(world, target.body)
+        if gap >= _HORIZON_M:
+            raise ValueError("approach above: the object is not under the hand")
         if abs(gap - e.above_clearance_m) < _GAP_TOLERANCE_M:
             break
         pose[2, 3] -= gap - e.above_clearance_m
         world.place_hand(pose)
+    else:
+        raise ValueError(
+            f"approach above: the hand did not settle {e.above_clearance_m * 1e3:.0f} mm over "
+            f"the object in {_MAX_LOWERINGS} lowerings (last gap {gap * 1e3:.1f} mm)"
+        )
     table_gap = world.hand_table_gap_m()
     if table_gap < e.guided_table_clearance_m:
         raise ValueError(

@@ -75,7 +75,9 @@ class TrialSpec:
         if self.wrist not in WRIST:
             raise ValueError(f"wrist must be fixed or planned, got {self.wrist!r}")
         if self.approach not in APPROACHES:
-            raise ValueError(f"approach must be side or above, got {self.approach!r}")
+            raise ValueError(
+                f"approach must be one of {', '.join(APPROACHES)}, got {self.approach!r}"
+            )
         if not (isinstance(self.seed, int) and self.seed >= 0):
             raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
         if not (math.isfinite(self.offset_range_m) and 0.0 <= self.offset_range_m <= 0.3):
@@ -206,8 +208,9 @@ def build_trial_world(settings: GraspdSettings, spec: TrialSpec, renderer: str |
     within `eval.clearance_m` of the hand (a person sets an object down clear of the hand).
     An object too large for any of LAYOUT_DRAWS draws to keep clear (wide_block at some
     yaws) is set down as the first draw, farther from the palm in LAYOUT_PUSH_M steps, as a
-    person would. With `spec.approach == "above"` the hand is then held palm down over the
-    target (`service.eval.approach.place_above`, which raises ValueError where it cannot)."""
+    person would. With `spec.approach == "above"` the hand is held palm down over the target
+    (`service.eval.approach.place_above`, which raises ValueError where it cannot), and a
+    layout is drawn again while another object would stand within `eval.clearance_m` of it."""
     import pybullet as pb
 
     from sim.scene import build_scene
@@ -219,21 +222,23 @@ def build_trial_world(settings: GraspdSettings, spec: TrialSpec, renderer: str |
     ]
     for request in draws + pushes:
         world, placed = build_scene(settings, request, renderer)
+        others = placed
+        if spec.approach == "above":
+            # The person turns the hand over the target, which it then stands exactly
+            # `above_clearance_m` from; the others must keep clear of the hand there.
+            try:
+                place_above(world, placed[0], settings, spec.camera)
+            except BaseException:
+                world.close()
+                raise
+            others = placed[1:]
         clear = all(
             not pb.getClosestPoints(
                 world.hand, obj.body, settings.eval.clearance_m, physicsClientId=world.client
             )
-            for obj in placed
+            for obj in others
         )
         if clear:
-            if spec.approach == "above":
-                # The same layout as from the side (the same seeds set the object down in
-                # the same place); then the person turns the hand over it.
-                try:
-                    place_above(world, placed[0], settings, spec.camera)
-                except ValueError:
-                    world.close()
-                    raise
             return world, placed, request
         world.close()
     raise ValueError(

@@ -8,6 +8,7 @@ import math
 import sys
 
 from service.cli_common import EXIT_CONFIG
+from service.eval.approach import APPROACHES
 
 
 def add_parser(sub: argparse._SubParsersAction, add_config_args, func) -> None:
@@ -53,10 +54,10 @@ def add_parser(sub: argparse._SubParsersAction, add_config_args, func) -> None:
     )
     p.add_argument(
         "--approach",
-        choices=["side", "above"],
+        choices=APPROACHES,
         default="side",
         help="side: the handshake pose in front of the object; above: the hand held palm down "
-        "over it (a camera on the hand must stay above the table: not the front one)",
+        "over it (refused where a camera on the hand would meet the table)",
     )
     p.add_argument("--clutter", type=int, default=0, metavar="K", help="K objects around it")
     p.add_argument("--mass", type=float, default=None, metavar="KG", help="the target's mass")

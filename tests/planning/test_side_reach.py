@@ -26,7 +26,7 @@ from planning.side_reach import (
     object_top_m,
     sweep_floors_m,
 )
-from service.eval.approach import palm_down
+from sim.transforms import palm_down
 from sim.world import SimWorld
 from tests.planning.test_planner import make_planner, perceive_shot
 
@@ -192,5 +192,4 @@ def test_a_hand_turned_palm_down_reaches_lower_as_it_closes(world: SimWorld) -> 
     pose[:3, 3] = np.append(centre, 0.0) - pose[:3, :3] @ gc
     pose[2, 3] += 0.09 - min(finger_floors_m(MODEL, q0, _table_in_hand(pose)).values())
     above = SimpleNamespace(points_hand=_box_points(pose, centre, 0.055))
-    assert min(finger_floors_m(MODEL, q0, _table_in_hand(pose)).values()) == pytest.approx(0.09)
     assert planner._too_low_for_the_side(above, _table_in_hand(pose), q0, "fixed") is None

@@ -6,6 +6,7 @@ would go under the table or too near it."""
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 
 import numpy as np
 import pybullet as pb
@@ -13,11 +14,11 @@ import pytest
 
 from config import load_settings
 from service.eval import trial_cli
-from service.eval.approach import palm_down
 from service.eval.trial import TrialSpec, build_trial_world
-from sim.transforms import HANDSHAKE_LEFT, HANDSHAKE_RIGHT
+from sim.transforms import HANDSHAKE_LEFT, HANDSHAKE_RIGHT, palm_down
 
 SETTINGS = load_settings(env={})
+RIGHT = load_settings(env={"GRASPD_HAND_SIDE": "right"})
 SHORT_MESH = "random_urdfs/882/882.obj@0.00876"  # 57 mm tall as it stands
 
 
@@ -32,37 +33,51 @@ def test_palm_down_turns_the_palm_to_the_table_about_the_fingers(side: str, R) -
     assert abs(thumb[2]) < 1e-12
 
 
-def test_the_hand_is_held_palm_down_just_over_the_object() -> None:
+def _gap(world, body: int) -> tuple[float, int]:
+    """The hand's closest approach to a body by pybullet, and the hand link that makes it."""
+    points = pb.getClosestPoints(world.hand, body, 0.5, physicsClientId=world.client)
+    nearest = min(points, key=lambda p: p[8])
+    return float(nearest[8]), int(nearest[3])
+
+
+@pytest.mark.parametrize("settings", [SETTINGS, RIGHT], ids=["left", "right"])
+def test_the_hand_is_held_palm_down_just_over_the_object(settings) -> None:
     spec = TrialSpec("cylinder", "top", seed=3, offset_range_m=0.01, approach="above")
-    world, placed, _ = build_trial_world(SETTINGS, spec, "tiny")
+    world, placed, _ = build_trial_world(settings, spec, "tiny")
     with world:
         pose = world.wrist_pose()
         obj = world.object_pose(placed[0])
         # By the simulator: the palm faces the table, and the hand's nominal grasp centre is
         # over the cylinder's axis.
         assert pose[:3, 0] @ np.array([0.0, 0.0, -1.0]) > 0.999
-        centre = pose @ np.append(SETTINGS.workspace.nominal_grasp_centre_m, 1.0)
+        centre = pose @ np.append(settings.workspace.nominal_grasp_centre_m, 1.0)
         assert np.linalg.norm(centre[:2] - obj[:2, 3]) < 1e-3
         # Its closest approach to the cylinder is the configured clearance, and that is the
         # palm's (the open thumb hangs down beside the cylinder, farther off).
-        points = pb.getClosestPoints(world.hand, placed[0].body, 0.5, physicsClientId=world.client)
-        nearest = min(points, key=lambda p: p[8])
-        assert nearest[8] == pytest.approx(SETTINGS.eval.above_clearance_m, abs=5e-4)
-        assert nearest[3] == -1
-        table = pb.getClosestPoints(world.hand, world.table, 0.5, physicsClientId=world.client)
-        assert min(p[8] for p in table) > SETTINGS.eval.guided_table_clearance_m
-        # The layout is the side approach's: the same seed sets the object down in the same
-        # place.
-    side, placed_side, _ = build_trial_world(
-        SETTINGS, TrialSpec("cylinder", "top", seed=3, offset_range_m=0.01), "tiny"
-    )
-    with side:
-        assert np.allclose(side.object_pose(placed_side[0])[:3, 3], obj[:3, 3], atol=1e-4)
+        gap, link = _gap(world, placed[0].body)
+        assert gap == pytest.approx(settings.eval.above_clearance_m, abs=5e-4)
+        assert link == -1
+        assert _gap(world, world.table)[0] > settings.eval.guided_table_clearance_m
+
+
+def test_clutter_keeps_clear_of_the_hand_held_above() -> None:
+    """Four catalogue objects around the target: the layout is drawn again until none stands
+    within `eval.clearance_m` of the hand where it is held (it once went into them)."""
+    for seed in range(3):
+        spec = TrialSpec("cylinder", "top", seed=seed, offset_range_m=0.01, clutter=4)
+        world, placed, _ = build_trial_world(SETTINGS, replace(spec, approach="above"), "tiny")
+        with world:
+            assert len(placed) == 5
+            assert _gap(world, placed[0].body)[0] == pytest.approx(
+                SETTINGS.eval.above_clearance_m, abs=5e-4
+            )
+            for other in placed[1:]:
+                assert _gap(world, other.body)[0] >= SETTINGS.eval.clearance_m - 1e-4
 
 
 @pytest.mark.parametrize(
     "camera, words",
-    [("front", "front camera turns with the hand and would stand 1"), ("wrist", "mm over the")],
+    [("front", "mm under the table top"), ("wrist", "mm over the table top")],
 )
 def test_a_camera_that_would_meet_the_table_is_refused(camera: str, words: str) -> None:
     """Over a 57 mm mesh the front camera (24 cm along the palm normal) would be under the
@@ -83,5 +98,8 @@ def test_the_trial_command_says_why_and_exits_2(capsys: pytest.CaptureFixture[st
     assert trial_cli.run(args, SETTINGS) == 2
     err = capsys.readouterr().err
     assert "front camera" in err and "under the table" in err
-    with pytest.raises(ValueError, match="approach must be side or above"):
+
+
+def test_an_unknown_approach_is_refused() -> None:
+    with pytest.raises(ValueError, match="approach must be one of side, above"):
         TrialSpec("cylinder", approach="below")
