@@ -32,17 +32,18 @@ CURL_FINGERS = ("index", "middle", "ring", "pinky")
 TOO_LOW_FOR_THE_SIDE = "the object stands too low for this hand's grasp from the side"
 
 
+def _lowest_m(scene: CollisionScene, model: HandModel, finger: str, q_act: np.ndarray) -> float:
+    """The height above the scene's plane of the lowest point of a finger's links."""
+    gaps = scene.link_distances(q_act, model.fingers[finger].links).values()
+    return float(min(c.distance_m for c in gaps))
+
+
 def finger_floors_m(model: HandModel, q_act: np.ndarray, plane: Plane) -> dict[str, float]:
     """Per curl finger, the height above `plane` of the lowest point of its links (the
     URDF's collision shapes, by the collision model's exact plane gaps) at the joint angles
     `q_act` (metres; 0 when a link touches or crosses the plane)."""
     scene = CollisionScene(model, plane_hand=plane)
-    return {
-        finger: min(
-            c.distance_m for c in scene.link_distances(q_act, model.fingers[finger].links).values()
-        )
-        for finger in CURL_FINGERS
-    }
+    return {finger: _lowest_m(scene, model, finger, q_act) for finger in CURL_FINGERS}
 
 
 # Each curl finger's closing joint is sampled this many times from where it is to its limit
@@ -60,15 +61,13 @@ def sweep_floors_m(model: HandModel, q_act: np.ndarray, plane: Plane) -> dict[st
     q_act = np.asarray(q_act, dtype=float)
     out: dict[str, float] = {}
     for finger in CURL_FINGERS:
-        chain = model.fingers[finger]
-        (j,) = chain.actuated_index
-        lowest = np.inf
+        (j,) = model.fingers[finger].actuated_index
+        heights = []
         for value in np.linspace(q_act[j], model.upper_act[j], SWEEP_SAMPLES):
             q = q_act.copy()
             q[j] = value
-            gaps = scene.link_distances(q, chain.links).values()
-            lowest = min(lowest, min(c.distance_m for c in gaps))
-        out[finger] = float(lowest)
+            heights.append(_lowest_m(scene, model, finger, q))
+        out[finger] = min(heights)
     return out
 
 

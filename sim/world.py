@@ -455,12 +455,16 @@ class SimWorld:
     def hand_touches_table(self) -> bool:
         return self.hand_touches(self._table)
 
-    def hand_table_gap_m(self, horizon_m: float = 0.5) -> float:
-        """The hand's true distance to the table (0 when touching), by the closest points of
-        their collision shapes; `horizon_m` when farther. (The links' bounding boxes put the
-        handshake hand's lowest point 3 mm below where its geometry is.)"""
-        points = pb.getClosestPoints(self.hand, self._table, horizon_m, **self._c)
+    def hand_gap_m(self, body: int, horizon_m: float = 0.5) -> float:
+        """The hand's true distance to a body (0 when touching), by the closest points of
+        their collision shapes; `horizon_m` when farther."""
+        points = pb.getClosestPoints(self.hand, body, horizon_m, **self._c)
         return max(0.0, min((p[8] for p in points), default=horizon_m))
+
+    def hand_table_gap_m(self, horizon_m: float = 0.5) -> float:
+        """The hand's true distance to the table (`hand_gap_m`). (The links' bounding boxes
+        put the handshake hand's lowest point 3 mm below where its geometry is.)"""
+        return self.hand_gap_m(self._table, horizon_m)
 
     def hand_state(self) -> HandState:
         states = pb.getJointStates(self.hand, self._revolute, **self._c)

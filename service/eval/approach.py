@@ -32,15 +32,6 @@ _MAX_LOWERINGS = 12
 _HORIZON_M = 1.0
 
 
-def hand_object_gap_m(world: SimWorld, body: int, horizon_m: float = _HORIZON_M) -> float:
-    """The shortest distance between the hand and a body, by the simulator's geometry
-    (`horizon_m` when nothing of the body is that near)."""
-    import pybullet as pb
-
-    points = pb.getClosestPoints(world.hand, body, horizon_m, physicsClientId=world.client)
-    return min((p[8] for p in points), default=horizon_m)
-
-
 def place_above(
     world: SimWorld, target: SceneObject, settings: GraspdSettings, camera: str
 ) -> np.ndarray:
@@ -62,7 +53,7 @@ def place_above(
     pose[:3, 3] = np.array([centre[0], centre[1], hi[2] + 0.3]) - R @ gc
     world.place_hand(pose)
     for _ in range(_MAX_LOWERINGS):
-        gap = hand_object_gap_m(world, target.body)
+        gap = world.hand_gap_m(target.body, _HORIZON_M)
         if gap >= _HORIZON_M:
             raise ValueError("approach above: the object is not under the hand")
         if abs(gap - e.above_clearance_m) < _GAP_TOLERANCE_M:
