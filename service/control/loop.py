@@ -17,8 +17,9 @@ Safety, per tick (each a `ControlEvent` for the supervisor, once per onset):
   old when it arrives): something the plan did not expect is in the way: hold, and the
   supervisor replans;
 - contact on a finger while a motion is contact-guarded (the approach to the pre-shape, which
-  the plan keeps clear of the object): the object is not where the plan thought: hold, and the
-  supervisor replans;
+  the plan keeps clear of the object): the object is not where the plan thought: hold, the
+  touching fingers where they are measured (so they do not press on), and the supervisor
+  replans;
 - an exception inside a tick: hold (the loop never dies on one).
 "Hold" stops every joint where it is commanded now, within the actuator limits: a fault never
 opens the hand. After a failed closing, `hold(release_blocked=True)` holds a finger joint that
@@ -297,18 +298,10 @@ class ControlLoop:
         state = self.last_state
         if state is None:
             return
-        q, v, a = self._tracker.q, self._tracker.v, self._tracker.a
         free = state.contact_n[_JOINT_FINGER] < self._contact_n
-        blocked = free & (np.abs(q - state.positions_rad) > self._track_max)
-        if not blocked.any():
-            return
-        status = self._tracker.reset(
-            np.where(blocked, state.positions_rad, q),
-            np.where(blocked, 0.0, v),
-            np.where(blocked, 0.0, a),
-        )
-        if status.is_error:
-            self._tracker.hold()  # the measured state is not a valid one: hold the command
+        blocked = free & (np.abs(self._tracker.q - state.positions_rad) > self._track_max)
+        if blocked.any():
+            self._hold_where_measured(state, blocked)
 
     def tick(self) -> TrackerStatus:
         """One control period (see the module docstring). Never raises."""
@@ -361,9 +354,13 @@ class ControlLoop:
             touching = np.flatnonzero(
                 (state.contact_n >= self._contact_n) & ~self._touching_at_start
             )
-            if len(touching):
+            if len(touching) and EventKind.UNEXPECTED_CONTACT not in self._active:
                 names = ", ".join(FINGERS[i] for i in touching)
                 self._fault(EventKind.UNEXPECTED_CONTACT, f"contact on {names} before the grasp")
+                # The fingers that made it stop where they are: braked from their command,
+                # which runs on past the touch (0.1-0.15 rad from full speed), they would press
+                # into what they met with their force limit until the replan moves them.
+                self._hold_where_measured(state, np.isin(_JOINT_FINGER, touching))
         if status == TrackerStatus.FINISHED and self._moving:
             if self._waypoints and not self._active:
                 self._accept(self._waypoints.popleft())
@@ -450,6 +447,18 @@ class ControlLoop:
                 EventKind.TRACKING_ERROR,
                 f"joints {bad.tolist()} off their command by up to {err[bad].max():.2f} rad",
             )
+
+    def _hold_where_measured(self, state: HandState, joints: np.ndarray) -> None:
+        """The `joints` (a (7,) mask) stop at rest where `state` measures them; the others
+        keep their command and its motion (a `hold` brakes them)."""
+        q, v, a = self._tracker.q, self._tracker.v, self._tracker.a
+        status = self._tracker.reset(
+            np.where(joints, state.positions_rad, q),
+            np.where(joints, 0.0, v),
+            np.where(joints, 0.0, a),
+        )
+        if status.is_error:
+            self._tracker.hold()  # the measured state is not a valid one: hold the command
 
     def _fault(self, kind: EventKind, detail: str) -> None:
         if kind not in self._active:

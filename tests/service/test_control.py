@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from config import load_settings, urdf_path
-from config.o7 import ACTUATED_JOINTS
+from config.o7 import ACTUATED_JOINTS, FINGERS
 from drivers.interfaces import Hand
 from drivers.types import HandState, JointFault
 from planning.hand_model import HandModel
@@ -336,6 +336,32 @@ def test_contact_on_a_guarded_approach_halts_it() -> None:
     run(loop, clock, 2000)
     assert np.max(np.abs(loop.commanded - held)) < 0.1  # it brakes, it does not go on
     assert EventKind.TARGET_REACHED not in [e.kind for e in events]
+
+
+def test_an_unexpected_contact_stops_the_touching_finger_where_it_is() -> None:
+    """The finger that met something is held where the hand measures it, not braked from its
+    command, which would run on past the touch and press into it; the others brake."""
+    loop, hand, clock, events = make(LO.copy())
+    j = ACTUATED_JOINTS.index("index_mcp_pitch")
+    loop.follow([LO + 0.9 * (HI - LO)], guard_contact=True)
+    for _ in range(5000):
+        loop.tick()
+        clock.advance()
+        if hand.q[j] >= LO[j] + 0.3:
+            break
+    assert loop.commanded[j] >= LO[j] + 0.3  # at speed: moving through the touch
+    hand.blocked[j] = touch = float(hand.q[j])  # the object stops the index here
+    hand.contact[FINGERS.index("index")] = 2 * SETTINGS.grip.contact_threshold_n
+    others = [k for k in range(7) if k != j]
+    before = loop.commanded.copy()
+    sent = len(hand.commands)
+    run(loop, clock, 1000)
+    assert [e.kind for e in events].count(EventKind.UNEXPECTED_CONTACT) == 1
+    index_commands = np.array([c[j] for c in hand.commands[sent:]])
+    assert len(index_commands) and np.allclose(index_commands, touch, atol=1e-9)
+    # The other joints brake from where they were commanded: onward a little, then still.
+    braked = loop.commanded[others] - before[others]
+    assert np.all(braked >= -1e-9) and np.any(braked > 1e-3) and np.all(braked < 0.3)
 
 
 def test_an_unguarded_closing_may_touch() -> None:
