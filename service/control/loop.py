@@ -450,10 +450,13 @@ class ControlLoop:
 
     def _hold_where_measured(self, state: HandState, joints: np.ndarray) -> None:
         """The `joints` (a (7,) mask) stop at rest where `state` measures them; the others
-        keep their command and its motion (a `hold` brakes them)."""
+        keep their command and its motion (a `hold` brakes them). A measured joint a hair
+        outside its limit (a servo pushed against its stop, the simulator's solver) is taken at
+        the limit: unclipped, the tracker refused the state, and the joint kept its command."""
         q, v, a = self._tracker.q, self._tracker.v, self._tracker.a
+        measured = np.clip(state.positions_rad, self._lower, self._upper)
         status = self._tracker.reset(
-            np.where(joints, state.positions_rad, q),
+            np.where(joints, measured, q),
             np.where(joints, 0.0, v),
             np.where(joints, 0.0, a),
         )

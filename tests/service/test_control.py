@@ -338,11 +338,19 @@ def test_contact_on_a_guarded_approach_halts_it() -> None:
     assert EventKind.TARGET_REACHED not in [e.kind for e in events]
 
 
-def test_an_unexpected_contact_stops_the_touching_finger_where_it_is() -> None:
+@pytest.mark.parametrize(
+    "finger, joint", [("index", "index_mcp_pitch"), ("thumb", "thumb_cmc_roll")]
+)
+def test_an_unexpected_contact_stops_the_touching_finger_where_it_is(finger, joint) -> None:
     """The finger that met something is held where the hand measures it, not braked from its
-    command, which would run on past the touch and press into it; the others brake."""
+    command, which would run on past the touch and press into it; the others brake. The
+    thumb's yaw reads a hair under its lower limit, as the simulator's does at its stop: it
+    is held at the limit."""
     loop, hand, clock, events = make(LO.copy())
-    j = ACTUATED_JOINTS.index("index_mcp_pitch")
+    j = ACTUATED_JOINTS.index(joint)
+    mine = [k for k, name in enumerate(ACTUATED_JOINTS) if name.startswith(finger)]
+    yaw = ACTUATED_JOINTS.index("thumb_cmc_yaw")
+    hand.blocked[yaw] = LO[yaw] - 1e-6
     loop.follow([LO + 0.9 * (HI - LO)], guard_contact=True)
     for _ in range(5000):
         loop.tick()
@@ -350,15 +358,16 @@ def test_an_unexpected_contact_stops_the_touching_finger_where_it_is() -> None:
         if hand.q[j] >= LO[j] + 0.3:
             break
     assert loop.commanded[j] >= LO[j] + 0.3  # at speed: moving through the touch
-    hand.blocked[j] = touch = float(hand.q[j])  # the object stops the index here
-    hand.contact[FINGERS.index("index")] = 2 * SETTINGS.grip.contact_threshold_n
-    others = [k for k in range(7) if k != j]
+    hand.blocked[j] = float(hand.q[j])  # the object stops it here
+    hand.contact[FINGERS.index(finger)] = 2 * SETTINGS.grip.contact_threshold_n
+    touch = np.clip(hand.q[mine], LO[mine], HI[mine])
+    others = [k for k in range(7) if k not in mine]
     before = loop.commanded.copy()
     sent = len(hand.commands)
     run(loop, clock, 1000)
     assert [e.kind for e in events].count(EventKind.UNEXPECTED_CONTACT) == 1
-    index_commands = np.array([c[j] for c in hand.commands[sent:]])
-    assert len(index_commands) and np.allclose(index_commands, touch, atol=1e-9)
+    held = np.array([c[mine] for c in hand.commands[sent:]])
+    assert len(held) and np.allclose(held, touch, atol=1e-9)
     # The other joints brake from where they were commanded: onward a little, then still.
     braked = loop.commanded[others] - before[others]
     assert np.all(braked >= -1e-9) and np.any(braked > 1e-3) and np.all(braked < 0.3)
