@@ -179,12 +179,14 @@ def test_a_blocked_joint_without_contact_is_a_tracking_error_but_a_touching_one_
     assert EventKind.TRACKING_ERROR in [e.kind for e in events]
 
 
-def closed_on_something_too_light_to_count():
+def closed_on_something_too_light_to_count(pinky_at: float | None = None):
     """A closing (unchecked, as grip control commands it) whose pinky an object stops 0.7 rad
-    short, its touch below the contact threshold; the thumb presses on it with contact."""
+    short (or at `pinky_at`), its touch below the contact threshold; the thumb presses on it
+    with contact."""
     loop, hand, clock, events = make()
     pinky, thumb = ACTUATED_JOINTS.index("pinky_mcp_pitch"), 1
-    hand.blocked = {pinky: float(hand.q[pinky]), thumb: float(hand.q[thumb])}
+    stop = float(hand.q[pinky]) if pinky_at is None else pinky_at
+    hand.blocked = {pinky: stop, thumb: float(hand.q[thumb])}
     hand.contact[0] = 2.0  # the thumb's finger; the pinky reads nothing
     target = LO + 0.9 * (HI - LO)
     loop.set_target(target, check_tracking=False)
@@ -207,6 +209,18 @@ def test_holding_a_closing_the_grip_gave_up_on_stops_driving_the_blocked_finger(
     # Holding the measured pinky, the next checked motion starts from where the hand is.
     loop.set_target(loop.commanded)
     run(loop, clock, 200)
+    assert EventKind.TRACKING_ERROR not in [e.kind for e in events]
+
+
+def test_a_blocked_finger_read_a_hair_past_its_limit_is_held_at_the_limit() -> None:
+    """A pinky stopped at its open stop, read 1e-6 rad beyond it (as the simulator reads a
+    joint pushed against its stop): held at the limit, not left driving at its command."""
+    loop, _, clock, events, pinky, _, _ = closed_on_something_too_light_to_count(
+        pinky_at=float(LO[ACTUATED_JOINTS.index("pinky_mcp_pitch")]) - 1e-6
+    )
+    loop.hold(release_blocked=True)
+    run(loop, clock, 3000)
+    assert loop.commanded[pinky] == pytest.approx(LO[pinky], abs=1e-9)
     assert EventKind.TRACKING_ERROR not in [e.kind for e in events]
 
 
