@@ -335,9 +335,9 @@ class GraspPlanner:
             choice = self._fallback(base_job, problem, scenes[0], q0, tol, notes)
             t = mark("fallback", t)
         if choice is None:
-            timings["total"] = (self._clock() - t0) * 1e3
             if request.wrist == "fixed" and distance > tol.reach_m:
                 # Off-centre and no grasp from here: moving the hand is what would help.
+                timings["total"] = (self._clock() - t0) * 1e3
                 return self._out_of_reach(offset, timings, "and no grasp was found from here")
             detail = "; ".join(f"{f}: {r}" for f, r in reasons.items() if r)
             low = self._too_low_for_the_side(scene.target, plane_hand, q0, request.wrist)

@@ -354,7 +354,7 @@ class ControlLoop:
             touching = np.flatnonzero(
                 (state.contact_n >= self._contact_n) & ~self._touching_at_start
             )
-            if len(touching) and EventKind.UNEXPECTED_CONTACT not in self._active:
+            if len(touching):  # a fault ends the guard: this runs once per onset
                 names = ", ".join(FINGERS[i] for i in touching)
                 self._fault(EventKind.UNEXPECTED_CONTACT, f"contact on {names} before the grasp")
                 # The fingers that made it stop where they are: braked from their command,
