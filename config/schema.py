@@ -425,6 +425,24 @@ class DepthNoiseSettings:
 
 
 @dataclass(frozen=True)
+class SettleSettings:
+    """How long a scene's objects are left to come to rest after they are set down
+    (`sim.scene.settle_to_rest`)."""
+
+    min_s: float = field(metadata=bounds(ge=0.0, le=10.0))
+    max_s: float = field(metadata=bounds(gt=0.0, le=60.0))
+    rest_speed_m_s: float = field(metadata=bounds(gt=0.0, le=0.1))
+    rest_rate_deg_s: float = field(metadata=bounds(gt=0.0, le=90.0))
+    rest_hold_s: float = field(metadata=bounds(ge=0.0, le=10.0))
+
+    def check(self) -> Problems:
+        if self.min_s > self.max_s:
+            yield "min_s", "must not exceed max_s"
+        if self.rest_hold_s > self.max_s:
+            yield "rest_hold_s", "must not exceed max_s (no object could be seen at rest)"
+
+
+@dataclass(frozen=True)
 class SimSettings:
     """The pybullet world standing in for the hand, the wrist and the cameras."""
 
@@ -443,6 +461,7 @@ class SimSettings:
     wrist_max_force_n: float = field(metadata=bounds(gt=0.0, le=10000.0))
     realtime_camera_rate_hz: float = field(metadata=bounds(gt=0.0, le=240.0))
     realtime_max_lag_s: float = field(metadata=bounds(gt=0.0, le=10.0))
+    settle: SettleSettings
     noise: DepthNoiseSettings
 
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from config import GraspdSettings
 from sim.objects import resolve
-from sim.world import SceneObject, SimWorld, settle_steps
+from sim.world import SceneObject, SimWorld
 
 # Clutter: further objects stand this far (m) from the target, at seeded angles.
 CLUTTER_SPACING_M = 0.11
@@ -28,13 +28,13 @@ class SceneRequest:
     yaw_rad: float = 0.0
     mass_kg: float | None = None
     seed: int = 0
-    settle_s: float = 0.3
 
 
 def build_scene(
     settings: GraspdSettings, request: SceneRequest, renderer: str | None = None
 ) -> tuple[SimWorld, list[SceneObject]]:
-    """A world with the target (first object) placed and the others around it, at rest."""
+    """A world with the target (first object) placed and the others around it, left to come
+    to rest (`SimWorld.settle_to_rest`, which records how long that took)."""
     if not request.objects:
         raise ValueError("a scene needs at least one object")
     offset = np.asarray(request.offset_m, dtype=float)
@@ -57,7 +57,7 @@ def build_scene(
         for spec, angle in zip(specs[1:], angles, strict=True):
             xy = offset[:2] + CLUTTER_SPACING_M * np.array([np.cos(angle), np.sin(angle)])
             placed.append(world.add_object(spec, xy, float(rng.uniform(-np.pi, np.pi))))
-        world.step(settle_steps(world.dt, request.settle_s))
+        world.settle_to_rest([p.body for p in placed])
     except BaseException:
         world.close()
         raise

@@ -51,6 +51,16 @@ class SceneObject:
     link_T_com: np.ndarray
 
 
+@dataclass(frozen=True)
+class Settled:
+    """How a scene's objects came to rest (`SimWorld.settle_to_rest`): the simulated
+    `seconds` they were left, and whether every one was at rest by then (False:
+    `sim.settle.max_s` ran out first, and the scene is used as it is)."""
+
+    seconds: float
+    at_rest: bool
+
+
 _EYE3 = np.eye(3)
 
 
@@ -69,6 +79,7 @@ class SimWorld:
         self.dt = sim.time_step_s
         self.steps = 0
         self.objects: list[SceneObject] = []
+        self.settled: Settled | None = None  # set by settle_to_rest
         self._table = self._make_table()
         self._load_hand()
 
@@ -319,6 +330,31 @@ class SimWorld:
             self._advance_wrist()
             pb.stepSimulation(**self._c)
             self.steps += 1
+
+    def settle_to_rest(self, bodies: Sequence[int]) -> Settled:
+        """Step until every body in `bodies` has stayed under both of `sim.settle`'s rest
+        speeds for its `rest_hold_s` (at least `min_s`, at most `max_s` of simulated time),
+        as a person waits for what they set down to stop before reaching for it. Speeds are
+        read at every step: a bar rocking on its base is still for an instant at each turn
+        of its swing, and only a stillness that lasts the hold counts. Records and returns
+        the outcome (`settled`)."""
+        s = self.settings.sim.settle
+        rate = math.radians(s.rest_rate_deg_s)
+        t = calm = 0.0
+        at_rest = False
+        while t < s.max_s and not at_rest:
+            self.step()
+            t += self.dt
+            still = all(self._is_still(b, s.rest_speed_m_s, rate) for b in bodies)
+            calm = calm + self.dt if still else 0.0
+            # Sums of dt fall a hair short of the hold: half a step of slack counts it met.
+            at_rest = t >= s.min_s - self.dt / 2 and calm >= s.rest_hold_s - self.dt / 2
+        self.settled = Settled(round(t, 6), at_rest)
+        return self.settled
+
+    def _is_still(self, body: int, speed_m_s: float, rate_rad_s: float) -> bool:
+        v, w = pb.getBaseVelocity(body, **self._c)
+        return math.hypot(*v) < speed_m_s and math.hypot(*w) < rate_rad_s
 
     def _drive_joints(self) -> None:
         """The simulated firmware's servo, every physics step: each joint's velocity motor

@@ -120,6 +120,7 @@ class TrialResult:
     shake_failure: str | None
     shake_slip_mm: float | None
     knocked_over: dict[str, Any] | None  # `Knock` (phase, t_s, tilt_deg, bound_deg), or None
+    settled: dict[str, Any] | None  # how the objects came to rest when set down (`Settled`)
     final_world_T_obj: list[list[float]]
     final_hand_T_obj: list[list[float]]
     events: tuple[str, ...]
@@ -1002,6 +1003,7 @@ def run_trial(
             shake_failure=verdict.shake_failure,
             shake_slip_mm=verdict.shake_slip_mm,
             knocked_over=None if rec.knocked is None else asdict(rec.knocked),
+            settled=None if trial.world.settled is None else asdict(trial.world.settled),
             final_world_T_obj=np.round(world_T_obj, 6).tolist(),
             final_hand_T_obj=np.round(hand_T_obj, 6).tolist(),
             events=tuple(

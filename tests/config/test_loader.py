@@ -116,6 +116,9 @@ def test_package_views_carry_only_their_settings() -> None:
         ("[eval]\nshake_amplitude_m = 0.05\n", "eval.shake_amplitude_m", "exceeds sim."),
         ("[eval]\nslip_bound_m = 0.0\n", "eval.slip_bound_m", "must be > 0"),
         ("[grip]\nsettled_speed_rad_s = -1.0\n", "grip.settled_speed_rad_s", "must be > 0"),
+        ("[sim.settle]\nmin_s = 5.0\nmax_s = 2.0\n", "sim.settle.min_s", "must not exceed max_s"),
+        ("[sim.settle]\nrest_hold_s = 3.0\nmax_s = 2.0\n", "sim.settle.rest_hold_s", "max_s"),
+        ("[sim.settle]\nrest_speed_m_s = 0.0\n", "sim.settle.rest_speed_m_s", "must be > 0"),
     ],
 )
 def test_malformed_config_names_key_and_reason(

@@ -222,12 +222,14 @@ def graspd_settings():
     return load_settings(env={})
 
 
-@pytest.mark.parametrize("yaw", [0.0, 1.2, 2.4, -1.8])
+@pytest.mark.parametrize("yaw", [0.0, 1.8, 3.0, -1.2, -1.8])
 def test_the_completed_duck_centres_on_the_simulators_duck(graspd_settings, yaw: float) -> None:
-    """pybullet_data's duck (no primitive fits it), seen by the front camera at four yaws: the
-    completed cloud's centroid lies within 6 mm (across the table) of the simulator's centre
-    of the duck, where the seen points' centroid is 9-18 mm off, toward the camera (measured:
-    1-5 mm against 9-18 mm)."""
+    """pybullet_data's duck (no primitive fits it), at rest, seen by the front camera at five
+    yaws: the completed cloud's centroid lies within 8.5 mm (across the table) of the
+    simulator's centre of the duck, and at least 2 mm nearer it than the seen points'
+    centroid, which is off toward the camera. Measured at ten yaws once the duck was left to
+    come to rest: 1.3-8.3 mm completed against 10.5-14.6 mm seen (3.0 is the worst; at 1.2 a
+    cylinder fits it, and at 0.6 it is still rolling after 8 s)."""
     from perception.pipeline import perceive
     from planning.collision import plane_to_hand
     from service.perceive_cli import hand_shape_for
@@ -261,5 +263,5 @@ def test_the_completed_duck_centres_on_the_simulators_duck(graspd_settings, yaw:
 
     seen = across_the_table(target.points_hand.mean(axis=0))
     completed = across_the_table(done[0].mean(axis=0))
-    assert completed <= 0.006
-    assert completed < seen
+    assert completed <= 0.0085
+    assert seen - completed >= 0.002

@@ -105,15 +105,17 @@ def test_paper_objects_from_each_camera_against_truth(
     assert np.allclose(plan.hand_T_grasp, np.eye(4))  # the wrist is fixed
 
 
-@pytest.mark.parametrize("yaw", [2.4, -1.8])
+@pytest.mark.parametrize("yaw", [-1.8, -2.4])
 def test_the_advice_for_a_free_form_object_is_told_from_its_completed_middle(
     settings: GraspdSettings, planner: GraspPlanner, yaw: float
 ) -> None:
-    """The duck (no primitive fits it) 8 cm from the palm: the out_of_reach offset's depth
-    and run along the fingers are the simulator's within 4 mm, from the middle of its
-    mirror-completed cloud (`planning.completion.completed_extent`). The box of the seen
-    points alone is the duck's near half, 8-9 mm toward the camera, and told the person
-    that much too little. (Its height is the table's business: the hand can go down 1 cm.)"""
+    """The duck (no primitive fits it) 8 cm from the palm, at rest, showing the camera its
+    near half: the out_of_reach offset's depth and run along the fingers are the
+    simulator's within 4 mm, from the middle of its mirror-completed cloud
+    (`planning.completion.completed_extent`). The box of the seen points alone is 10 mm
+    toward the camera, and told the person that much too little. (Its height is the table's
+    business: the hand can go down 1 cm.) At other yaws the resting duck turns a side to the
+    camera (seen and true middles within 4 mm) or rolls within reach."""
     scene, truth = perceive_shot(
         settings, ("duck.obj@0.0337",), offset_m=(0.0, -0.08, 0.0), yaw_rad=yaw
     )
