@@ -336,15 +336,18 @@ class SimWorld:
         speeds for its `rest_hold_s` (at least `min_s`, at most `max_s` of simulated time),
         as a person waits for what they set down to stop before reaching for it. Speeds are
         read at every step: a bar rocking on its base is still for an instant at each turn
-        of its swing, and only a stillness that lasts the hold counts. Records and returns
-        the outcome (`settled`)."""
+        of its swing, and only a stillness that lasts the hold counts. A body that falls off
+        the table ends the wait, not at rest. Records and returns the outcome (`settled`)."""
         s = self.settings.sim.settle
         rate = math.radians(s.rest_rate_deg_s)
+        table_top = pb.getAABB(self._table, **self._c)[1][2]
         t = calm = 0.0
         at_rest = False
         while t < s.max_s and not at_rest:
             self.step()
             t += self.dt
+            if any(pb.getAABB(b, **self._c)[1][2] < table_top for b in bodies):
+                break  # fell off the table: it will not come to rest on it
             still = all(self._is_still(b, s.rest_speed_m_s, rate) for b in bodies)
             calm = calm + self.dt if still else 0.0
             # Sums of dt fall a hair short of the hold: half a step of slack counts it met.

@@ -206,7 +206,8 @@ def _pushed_from_palm(settings: GraspdSettings, request, distance_m: float):
 
 def build_trial_world(settings: GraspdSettings, spec: TrialSpec, renderer: str | None = None):
     """The world of a trial: its seeded layout, re-drawn (seeded) while an object would stand
-    within `eval.clearance_m` of the hand (a person sets an object down clear of the hand).
+    within `eval.clearance_m` of the hand (a person sets an object down clear of the hand),
+    or does not come to rest on the table (`SimWorld.settle_to_rest`).
     An object too large for any of LAYOUT_DRAWS draws to keep clear (wide_block at some
     yaws) is set down as the first draw, farther from the palm in LAYOUT_PUSH_M steps, as a
     person would. With `spec.approach == "above"` the hand is held palm down over the target
@@ -233,7 +234,10 @@ def build_trial_world(settings: GraspdSettings, spec: TrialSpec, renderer: str |
                 world.close()
                 raise
             others = placed[1:]
-        clear = all(
+        # A layout whose objects do not come to rest on the table (one set down against the
+        # hand is thrown off it) is set down again, as a person would.
+        clear = world.settled is not None and world.settled.at_rest
+        clear = clear and all(
             not pb.getClosestPoints(
                 world.hand, obj.body, settings.eval.clearance_m, physicsClientId=world.client
             )
@@ -243,8 +247,8 @@ def build_trial_world(settings: GraspdSettings, spec: TrialSpec, renderer: str |
             return world, placed, request
         world.close()
     raise ValueError(
-        f"no layout of {spec.object!r} keeps clear of the hand in {LAYOUT_DRAWS} draws, nor "
-        f"the first set down up to {LAYOUT_PUSHES * LAYOUT_PUSH_M * 1e3:.0f} mm farther off"
+        f"no layout of {spec.object!r} comes to rest clear of the hand in {LAYOUT_DRAWS} draws, "
+        f"nor the first set down up to {LAYOUT_PUSHES * LAYOUT_PUSH_M * 1e3:.0f} mm farther off"
     )
 
 

@@ -436,6 +436,39 @@ def test_an_object_no_draw_keeps_clear_of_the_hand_is_set_down_farther_off() -> 
         assert gap(world, placed[0].body) < clearance
 
 
+@pytest.mark.parametrize("obj, k, seed", [("cylinder", 2, 0), ("block", 2, 1)])
+def test_a_clutter_layout_is_handed_over_with_every_object_at_rest_on_the_table(
+    obj: str, k: int, seed: int
+) -> None:
+    """These layouts' first draws throw a clutter sphere off the table (at 2762e03, which took
+    them, both spheres of cylinder clutter2 #0 were 70 m under it by the end of the settling).
+    The trial draws again until every object comes to rest on the table. The truth: each
+    object's lowest point by pybullet's bounding box is on the table top, and the world runs on
+    a second with none of them moving."""
+    import pybullet as pb
+
+    spec = TrialSpec(
+        obj,
+        "front",
+        seed=seed,
+        offset_range_m=0.01,
+        yaw_range_deg=15.0,
+        noise="realsense",
+        clutter=k,
+    )
+    world, placed, _ = build_trial_world(SETTINGS, spec, "tiny")
+    with world:
+        assert len(placed) == k + 1 and world.settled is not None and world.settled.at_rest
+        top = pb.getAABB(world.table, physicsClientId=world.client)[1][2]
+        before = [world.object_pose(p)[:3, 3].copy() for p in placed]
+        for p in placed:
+            bottom = pb.getAABB(p.body, physicsClientId=world.client)[0][2]
+            assert abs(bottom - top) < 2e-3, (p.spec, bottom - top)
+        world.step(round(1.0 / world.dt))
+        for p, b in zip(placed, before, strict=True):
+            assert np.linalg.norm(world.object_pose(p)[:3, 3] - b) < 5e-4, p.spec
+
+
 def test_an_object_knocked_over_before_it_was_held_fails_as_knocked_over() -> None:
     """Staged: as the grasp starts, the cylinder is laid on its side 35 cm farther off, out of
     the workspace (as if the hand had swept it away). The trial fails as knocked_over, in the

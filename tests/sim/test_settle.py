@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from config import GraspdSettings
+from sim.objects import resolve
 from sim.scene import SceneRequest, build_scene
 from sim.world import SimWorld
 
@@ -73,5 +74,25 @@ def test_settling_gives_up_at_its_bound_and_says_so(settings: GraspdSettings) ->
         # Not at rest indeed: it moves on.
         mm, deg = _moved_over(world, 1.0)
         assert mm > 0.5 or deg > 0.5, (mm, deg)
+    finally:
+        world.close()
+
+
+def test_an_object_that_falls_off_the_table_ends_the_wait_not_at_rest(
+    settings: GraspdSettings,
+) -> None:
+    """A sphere set down past the table's edge falls: the settling stops once it is under the
+    table top (by pybullet's bounding box), long before `max_s`, and says it is not at rest."""
+    import pybullet as pb
+
+    world = SimWorld(settings, "tiny")
+    try:
+        half = settings.sim.table_size_m[0] / 2
+        ball = world.add_object(resolve("sphere"), (0.15 + half + 0.1, 0.0), 0.0)
+        settled = world.settle_to_rest([ball.body])
+        assert not settled.at_rest
+        assert settled.seconds < settings.sim.settle.max_s / 4
+        top = pb.getAABB(world.table, physicsClientId=world.client)[1][2]
+        assert pb.getAABB(ball.body, physicsClientId=world.client)[1][2] < top
     finally:
         world.close()
