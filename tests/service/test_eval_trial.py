@@ -440,11 +440,11 @@ def test_an_object_no_draw_keeps_clear_of_the_hand_is_set_down_farther_off() -> 
 def test_a_clutter_layout_is_handed_over_with_every_object_at_rest_on_the_table(
     obj: str, k: int, seed: int
 ) -> None:
-    """These layouts' first draws throw a clutter sphere off the table (at 2762e03, which took
-    them, both spheres of cylinder clutter2 #0 were 70 m under it by the end of the settling).
-    The trial draws again until every object comes to rest on the table. The truth: each
-    object's lowest point by pybullet's bounding box is on the table top, and the world runs on
-    a second with none of them moving."""
+    """In the layouts 2762e03 took for these trials a clutter sphere fell off the table (in
+    cylinder clutter2 #0 both did: 17 and 71 m under it at the end of the 8 s settling). The
+    trial draws again until every object comes to rest on the table. The truth: each object's
+    lowest point by pybullet's bounding box is on the table top, and the world runs on a
+    second with none of them moving."""
     import pybullet as pb
 
     spec = TrialSpec(
