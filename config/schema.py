@@ -427,7 +427,7 @@ class DepthNoiseSettings:
 @dataclass(frozen=True)
 class SettleSettings:
     """How long a scene's objects are left to come to rest after they are set down
-    (`sim.scene.settle_to_rest`)."""
+    (`sim.world.SimWorld.settle_to_rest`)."""
 
     min_s: float = field(metadata=bounds(ge=0.0, le=10.0))
     max_s: float = field(metadata=bounds(gt=0.0, le=60.0))

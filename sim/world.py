@@ -55,7 +55,7 @@ class SceneObject:
 class Settled:
     """How a scene's objects came to rest (`SimWorld.settle_to_rest`): the simulated
     `seconds` they were left, and whether every one was at rest by then (False:
-    `sim.settle.max_s` ran out first, and the scene is used as it is)."""
+    `sim.settle.max_s` ran out first, or one fell off the table)."""
 
     seconds: float
     at_rest: bool

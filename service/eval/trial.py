@@ -234,8 +234,8 @@ def build_trial_world(settings: GraspdSettings, spec: TrialSpec, renderer: str |
                 world.close()
                 raise
             others = placed[1:]
-        # A layout whose objects do not come to rest on the table (one set down against the
-        # hand is thrown off it) is set down again, as a person would.
+        # A layout whose objects do not come to rest on the table (a clutter object can fall
+        # off it) is set down again, as a person would.
         clear = world.settled is not None and world.settled.at_rest
         clear = clear and all(
             not pb.getClosestPoints(
