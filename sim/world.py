@@ -341,18 +341,18 @@ class SimWorld:
         s = self.settings.sim.settle
         rate = math.radians(s.rest_rate_deg_s)
         table_top = pb.getAABB(self._table, **self._c)[1][2]
-        t = calm = 0.0
+        least, hold, most = (round(v / self.dt) for v in (s.min_s, s.rest_hold_s, s.max_s))
+        n = calm = 0
         at_rest = False
-        while t < s.max_s and not at_rest:
+        while n < most and not at_rest:
             self.step()
-            t += self.dt
+            n += 1
             if any(pb.getAABB(b, **self._c)[1][2] < table_top for b in bodies):
                 break  # fell off the table: it will not come to rest on it
             still = all(self._is_still(b, s.rest_speed_m_s, rate) for b in bodies)
-            calm = calm + self.dt if still else 0.0
-            # Sums of dt fall a hair short of the hold: half a step of slack counts it met.
-            at_rest = t >= s.min_s - self.dt / 2 and calm >= s.rest_hold_s - self.dt / 2
-        self.settled = Settled(round(t, 6), at_rest)
+            calm = calm + 1 if still else 0
+            at_rest = n >= least and calm >= hold
+        self.settled = Settled(round(n * self.dt, 6), at_rest)
         return self.settled
 
     def _is_still(self, body: int, speed_m_s: float, rate_rad_s: float) -> bool:
