@@ -12,8 +12,11 @@ from config import GraspdSettings
 from sim.objects import resolve
 from sim.world import SceneObject, SimWorld
 
-# Clutter: further objects stand this far (m) from the target, at seeded angles.
+# Clutter: further objects stand this far (m) from the target, evenly spaced round it from a
+# seeded angle. The ring is turned in CLUTTER_TURNS steps until none of them stands within the
+# request's hand clearance of the hand (a person sets things down beside the hand, not in it).
 CLUTTER_SPACING_M = 0.11
+CLUTTER_TURNS = 24
 
 
 @dataclass(frozen=True)
@@ -28,6 +31,7 @@ class SceneRequest:
     yaw_rad: float = 0.0
     mass_kg: float | None = None
     seed: int = 0
+    hand_clearance_m: float = 0.0  # clutter stands at least this far from the hand, if it can
 
 
 def build_scene(
@@ -54,11 +58,48 @@ def build_scene(
         angles = rng.uniform(0, 2 * np.pi) + np.arange(len(specs) - 1) * (
             2 * np.pi / max(1, len(specs) - 1)
         )
-        for spec, angle in zip(specs[1:], angles, strict=True):
-            xy = offset[:2] + CLUTTER_SPACING_M * np.array([np.cos(angle), np.sin(angle)])
-            placed.append(world.add_object(spec, xy, float(rng.uniform(-np.pi, np.pi))))
+        clutter = [
+            world.add_object(spec, _ring_xy(offset, angle), float(rng.uniform(-np.pi, np.pi)))
+            for spec, angle in zip(specs[1:], angles, strict=True)
+        ]
+        _turn_clear_of_hand(world, clutter, offset, angles, request.hand_clearance_m)
+        placed += clutter
         world.settle_to_rest([p.body for p in placed])
     except BaseException:
         world.close()
         raise
     return world, placed
+
+
+def _ring_xy(offset: np.ndarray, angle: float) -> np.ndarray:
+    return offset[:2] + CLUTTER_SPACING_M * np.array([np.cos(angle), np.sin(angle)])
+
+
+def _turn_clear_of_hand(
+    world: SimWorld,
+    clutter: list[SceneObject],
+    offset: np.ndarray,
+    angles: np.ndarray,
+    clearance_m: float,
+) -> None:
+    """Turn the clutter ring about the target until every clutter object stands more than
+    `clearance_m` from the hand (pybullet's closest points; 0: not overlapping it), keeping
+    their spacing. Left at the seeded angles when no turn clears them: the caller sees it."""
+    import pybullet as pb
+
+    if not clutter:
+        return
+    poses = [world.object_pose(o) for o in clutter]
+    step = 2 * np.pi / CLUTTER_TURNS
+    for turn in range(CLUTTER_TURNS):
+        for obj, pose, angle in zip(clutter, poses, angles, strict=True):
+            moved = pose.copy()
+            moved[:2, 3] += _ring_xy(offset, angle + turn * step) - _ring_xy(offset, angle)
+            world.place_object(obj, moved)
+        if not any(
+            pb.getClosestPoints(world.hand, o.body, clearance_m, physicsClientId=world.client)
+            for o in clutter
+        ):
+            return
+    for obj, pose in zip(clutter, poses, strict=True):
+        world.place_object(obj, pose)

@@ -54,11 +54,14 @@ class SceneObject:
 @dataclass(frozen=True)
 class Settled:
     """How a scene's objects came to rest (`SimWorld.settle_to_rest`): the simulated
-    `seconds` they were left, and whether every one was at rest by then (False:
-    `sim.settle.max_s` ran out first, or one fell off the table)."""
+    `seconds` they were left, whether every one was at rest by then (False:
+    `sim.settle.max_s` ran out first, or one fell off the table), and whether one touched
+    the hand on the way (set down into it, or fallen against it: the fingers may have been
+    pushed off their commands, and the object has come to rest somewhere it was not set)."""
 
     seconds: float
     at_rest: bool
+    hand_touched: bool = False
 
 
 _EYE3 = np.eye(3)
@@ -337,22 +340,24 @@ class SimWorld:
         as a person waits for what they set down to stop before reaching for it. Speeds are
         read at every step: a bar rocking on its base is still for an instant at each turn
         of its swing, and only a stillness that lasts the hold counts. A body that falls off
-        the table ends the wait, not at rest. Records and returns the outcome (`settled`)."""
+        the table ends the wait, not at rest. Records and returns the outcome (`settled`),
+        with whether any of them touched the hand meanwhile."""
         s = self.settings.sim.settle
         rate = math.radians(s.rest_rate_deg_s)
         table_top = pb.getAABB(self._table, **self._c)[1][2]
         least, hold, most = (round(v / self.dt) for v in (s.min_s, s.rest_hold_s, s.max_s))
         n = calm = 0
-        at_rest = False
+        at_rest = touched = False
         while n < most and not at_rest:
             self.step()
             n += 1
+            touched = touched or any(pb.getContactPoints(self.hand, b, **self._c) for b in bodies)
             if any(pb.getAABB(b, **self._c)[1][2] < table_top for b in bodies):
                 break  # fell off the table: it will not come to rest on it
             still = all(self._is_still(b, s.rest_speed_m_s, rate) for b in bodies)
             calm = calm + 1 if still else 0
             at_rest = n >= least and calm >= hold
-        self.settled = Settled(round(n * self.dt, 6), at_rest)
+        self.settled = Settled(round(n * self.dt, 6), at_rest, touched)
         return self.settled
 
     def _is_still(self, body: int, speed_m_s: float, rate_rad_s: float) -> bool:

@@ -186,6 +186,7 @@ def scene_layout(settings: GraspdSettings, spec: TrialSpec, attempt: int = 0):
         yaw_rad=yaw,
         mass_kg=spec.mass_kg,
         seed=int(rng.integers(2**31)),
+        hand_clearance_m=settings.eval.clearance_m,
     )
 
 
@@ -207,7 +208,8 @@ def _pushed_from_palm(settings: GraspdSettings, request, distance_m: float):
 def build_trial_world(settings: GraspdSettings, spec: TrialSpec, renderer: str | None = None):
     """The world of a trial: its seeded layout, re-drawn (seeded) while an object would stand
     within `eval.clearance_m` of the hand (a person sets an object down clear of the hand),
-    or does not come to rest on the table (`SimWorld.settle_to_rest`).
+    touches the hand while it settles, or does not come to rest on the table
+    (`SimWorld.settle_to_rest`).
     An object too large for any of LAYOUT_DRAWS draws to keep clear (wide_block at some
     yaws) is set down as the first draw, farther from the palm in LAYOUT_PUSH_M steps, as a
     person would. With `spec.approach == "above"` the hand is held palm down over the target
@@ -235,8 +237,11 @@ def build_trial_world(settings: GraspdSettings, spec: TrialSpec, renderer: str |
                 raise
             others = placed[1:]
         # A layout whose objects do not come to rest on the table (a clutter object can fall
-        # off it) is set down again, as a person would.
-        clear = world.settled is not None and world.settled.at_rest
+        # off it), or one of which touched the hand on the way (set down into it: the
+        # fingers are knocked off their commands, and the trial would begin with a fault),
+        # is set down again, as a person would.
+        settled = world.settled
+        clear = settled is not None and settled.at_rest and not settled.hand_touched
         clear = clear and all(
             not pb.getClosestPoints(
                 world.hand, obj.body, settings.eval.clearance_m, physicsClientId=world.client

@@ -58,6 +58,7 @@ def test_a_primitive_is_handed_over_after_the_minimum_and_the_hold(
         s = settings.sim.settle
         assert world.settled is not None and world.settled.at_rest
         assert world.settled.seconds == pytest.approx(max(s.min_s, s.rest_hold_s), abs=0.05)
+        assert not world.settled.hand_touched
     finally:
         world.close()
 
@@ -94,5 +95,22 @@ def test_an_object_that_falls_off_the_table_ends_the_wait_not_at_rest(
         assert settled.seconds < settings.sim.settle.max_s / 4
         top = pb.getAABB(world.table, physicsClientId=world.client)[1][2]
         assert pb.getAABB(ball.body, physicsClientId=world.client)[1][2] < top
+    finally:
+        world.close()
+
+
+def test_an_object_set_down_into_the_hand_is_recorded_as_having_touched_it(
+    settings: GraspdSettings,
+) -> None:
+    """A sphere set down 5 cm toward the palm from the nominal grasp centre overlaps the
+    fingers: pybullet pushes the two apart, and the fingers are knocked off their commands
+    (the truth here: the joint states against the targets, which the settling never reads)."""
+    world, _ = build_scene(
+        settings, SceneRequest(objects=("sphere",), offset_m=(0.0, 0.05, 0.0)), "tiny"
+    )
+    try:
+        assert world.settled is not None and world.settled.hand_touched
+        off = np.abs(world.hand_state().positions_rad - world.targets).max()
+        assert off > 0.1, off
     finally:
         world.close()

@@ -154,6 +154,41 @@ def test_objects_resolve_by_name_path_and_inside_pybullet_data(tmp_path) -> None
         resolve(str(bad))
 
 
+@pytest.mark.parametrize("clearance", [0.0, 0.01])
+def test_clutter_is_set_down_clear_of_the_hand(settings: GraspdSettings, clearance: float) -> None:
+    """The first layout of block clutter2 #0 in the matrix: at its seeded angles a sphere
+    stood in the hand, was knocked across the table and fell off it. The ring is turned
+    until both spheres stand clear. The truth, by the simulator: at the hand-over every
+    sphere stands on the table where it was set down (its bounding box centre over the
+    ring, within 1 mm), the fingers are at their commands, and nothing touches the hand."""
+    import pybullet as pb
+
+    from sim.scene import CLUTTER_SPACING_M
+
+    offset = (0.0067513483591678854, -0.006503546633714431, 0.0)
+    request = SceneRequest(
+        objects=("block", "sphere", "sphere"),
+        offset_m=offset,
+        yaw_rad=-0.2546371106697361,
+        seed=1961575499,
+        hand_clearance_m=clearance,
+    )
+    world, placed = build_scene(settings, request, "tiny")
+    with world:
+        assert world.settled is not None and world.settled.at_rest
+        target_xy = np.array(world.nominal_grasp_centre_world()[:2]) + offset[:2]
+        top = pb.getAABB(world.table, physicsClientId=world.client)[1][2]
+        for p in placed[1:]:
+            lo, hi = (np.array(v) for v in pb.getAABB(p.body, physicsClientId=world.client))
+            assert lo[2] == pytest.approx(top, abs=2e-3)
+            from_target = float(np.linalg.norm((lo[:2] + hi[:2]) / 2 - target_xy))
+            assert from_target == pytest.approx(CLUTTER_SPACING_M, abs=1e-3)
+            gaps = pb.getClosestPoints(world.hand, p.body, 1.0, physicsClientId=world.client)
+            assert min(g[8] for g in gaps) > clearance
+        assert np.abs(world.hand_state().positions_rad - world.targets).max() < 0.01
+        assert not world.settled.hand_touched
+
+
 def test_clutter_objects_get_their_own_labels(settings: GraspdSettings) -> None:
     world, placed = build_scene(
         settings, SceneRequest(objects=("cylinder", "cube", "sphere"), seed=3), "tiny"
