@@ -67,8 +67,9 @@ def _assert_held(result, standing_z: float) -> None:
         # was marginal (contacts 37 mm off the contact centroid), and one plan, to the
         # millimetre, lifted it with 0.2 or 7.7 mm of shift as RANSAC's run-to-run
         # differences moved perception by a hair; with 7.7 mm the block tipped 41 deg and
-        # its frame rose 23.5 mm against the lift's 10 cm +/- 2. Seed 3 (until the clutter
-        # was set down clear of the hand) now tips 40 deg in the grip the same way.
+        # its frame rose 23.5 mm against the lift's 10 cm +/- 2. Seed 3 (the test's seed until
+        # the clutter was set down clear of the hand) now tips in the grip the same way: its
+        # frame rose 123 mm.
         (
             TrialSpec(
                 "block",
@@ -442,7 +443,8 @@ def test_a_clutter_layout_is_handed_over_with_every_object_at_rest_on_the_table(
     obj: str, k: int, seed: int
 ) -> None:
     """In the layouts 2762e03 took for these trials a clutter sphere fell off the table (in
-    cylinder clutter2 #0 both did: 17 and 71 m under it at the end of the 8 s settling). The
+    cylinder clutter2 #0 both did: 17 and 71 m under it at the end of the 8 s settling),
+    knocked off by the hand it had been set down in (until b511492). The
     trial draws again until every object comes to rest on the table. The truth: each object's
     lowest point by pybullet's bounding box is on the table top, and the world runs on a
     second with none of them moving."""
