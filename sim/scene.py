@@ -44,6 +44,11 @@ def build_scene(
     offset = np.asarray(request.offset_m, dtype=float)
     if offset.shape != (3,) or not np.all(np.isfinite(offset)):
         raise ValueError(f"offset must be three finite numbers, got {request.offset_m!r}")
+    clearance = request.hand_clearance_m
+    if not (isinstance(clearance, int | float) and np.isfinite(clearance) and clearance >= 0.0):
+        raise ValueError(
+            f"hand_clearance_m must be a finite number >= 0 (metres), got {clearance!r}"
+        )
     rng = np.random.default_rng(request.seed)
     specs = [
         resolve(name, request.mass_kg if i == 0 else None) for i, name in enumerate(request.objects)

@@ -189,6 +189,15 @@ def test_clutter_is_set_down_clear_of_the_hand(settings: GraspdSettings, clearan
         assert not world.settled.hand_touched
 
 
+@pytest.mark.parametrize("bad", [-0.01, float("nan"), float("inf"), "1cm"])
+def test_a_bad_hand_clearance_is_refused_before_any_world_is_built(
+    settings: GraspdSettings, bad: object
+) -> None:
+    request = SceneRequest(objects=("cylinder", "sphere"), hand_clearance_m=bad)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="hand_clearance_m must be a finite number >= 0"):
+        build_scene(settings, request, "tiny")
+
+
 def test_clutter_objects_get_their_own_labels(settings: GraspdSettings) -> None:
     world, placed = build_scene(
         settings, SceneRequest(objects=("cylinder", "cube", "sphere"), seed=3), "tiny"
