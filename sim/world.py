@@ -351,7 +351,7 @@ class SimWorld:
         while n < most and not at_rest:
             self.step()
             n += 1
-            touched = touched or any(pb.getContactPoints(self.hand, b, **self._c) for b in bodies)
+            touched = touched or any(self.hand_touches(b) for b in bodies)
             if any(pb.getAABB(b, **self._c)[1][2] < table_top for b in bodies):
                 break  # fell off the table: it will not come to rest on it
             still = all(self._is_still(b, s.rest_speed_m_s, rate) for b in bodies)
