@@ -6,10 +6,11 @@ Each finger is planned on its own, as the paper has it:
   and the job's answer is where on it the finger first lands on the object (the closing sweep
   of `planning.closing`, from the open pose), scored with eq. 17;
 - the thumb closes along its CMC yaw from a posture (roll, pitch): the job sweeps a grid of
-  postures, scores every first touch with eq. 17, and for the best ones finds a collision-free
-  joint-space path from the thumb's current joints to its pre-shape (the posture, backed off
-  its touch): the direct segment when it is free, else the project's RRT* in the thumb's 3-D
-  joint box, with edges checked against the same probes.
+  postures, scores every first touch with eq. 17, and finds collision-free joint-space paths
+  from the thumb's current joints to the pre-shapes (each posture, backed off its touch): the
+  direct segment for every candidate where it is free (one batched check), then, for the
+  best of the rest, the project's RRT* in the thumb's 3-D joint box, with edges checked
+  against the same probes.
 
 The job stops at its own budget (`FingerJob.budget_s`) and returns what it has, so a late
 finger still answers with its best-so-far; the pool's deadline (a little later) is only for a
@@ -23,7 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -351,6 +352,25 @@ def thumb_rrt_settings(rrt: RRTStarSettings, seed: int) -> RRTStarSettings:
     return dataclasses.replace(rrt, step_m=max(rrt.step_m, THUMB_STEP_RAD), seed=seed)
 
 
+def _free_start(model: HandModel, problem: RRTStarProblem) -> tuple[np.ndarray | None, str]:
+    """Where the thumb's path may start: its joints now, or, when it rests on the object after
+    a failed closing, backed off the way it came (its closing joint opened); (None, why) when
+    neither is free."""
+    start = problem.start
+    if bool(problem.state_valid(start[None])[0]):
+        return start, ""
+    closing = list(model.fingers[THUMB].actuated_index).index(THUMB_CLOSING_JOINT)
+    backed_off = thumb_back_off(problem, closing, model.lower_act[THUMB_CLOSING_JOINT])
+    if backed_off is None:
+        return None, "the thumb touches something at its current joints"
+    return backed_off, ""
+
+
+def _path_from(here: np.ndarray, start: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """A path that begins at `start`, from where the thumb is (`here`)."""
+    return path if start is here else np.vstack([here, path])
+
+
 def thumb_path(
     model: HandModel,
     probes: FingerProbes,
@@ -365,27 +385,17 @@ def thumb_path(
     """A collision-free thumb path (k, 3) from q_start's thumb joints to q_goal's: the direct
     segment when it is free, else RRT* within budget_s; (None, why) when there is none."""
     problem = thumb_problem(model, probes, world, q_start, q_goal)
-    start, goal = problem.start, problem.goal
+    here, goal = problem.start, problem.goal
     assert problem.edges_valid is not None and goal is not None
-    ends_valid = problem.state_valid(np.stack([start, goal]))
-    if not ends_valid[1]:
+    if not bool(problem.state_valid(goal[None])[0]):
         return None, "the thumb's pre-shape touches something"
-    here = start
-    if not ends_valid[0]:
-        # After a failed closing the thumb may rest on the object: it backs off the way it
-        # came (its closing joint opened), and the path starts where it is free.
-        closing = list(model.fingers[THUMB].actuated_index).index(THUMB_CLOSING_JOINT)
-        backed_off = thumb_back_off(problem, closing, model.lower_act[THUMB_CLOSING_JOINT])
-        if backed_off is None:
-            return None, "the thumb touches something at its current joints"
-        start = backed_off
-        problem = dataclasses.replace(problem, start=backed_off)
-
-    def from_here(path: np.ndarray) -> np.ndarray:
-        return path if start is here else np.vstack([here, path])
-
+    start, why = _free_start(model, problem)
+    if start is None:
+        return None, why
+    if start is not here:
+        problem = dataclasses.replace(problem, start=start)
     if problem.edges_valid(start[None], goal[None])[0]:
-        return from_here(np.stack([start, goal])), ""
+        return _path_from(here, start, np.stack([start, goal])), ""
     if budget_s <= 0.0:
         return None, "no time left for the thumb's RRT*"
     result = plan(
@@ -397,7 +407,39 @@ def thumb_path(
     )
     if not result.solved or result.path is None:
         return None, f"RRT* found no thumb path ({result.reason})"
-    return from_here(np.array(result.path)), ""
+    return _path_from(here, start, np.array(result.path)), ""
+
+
+def direct_thumb_paths(
+    model: HandModel,
+    probes: FingerProbes,
+    world: ContactWorld,
+    q_start: np.ndarray,
+    q_goals: Sequence[np.ndarray],
+) -> list[np.ndarray | None]:
+    """Per goal (7 actuated joints each), the path `thumb_path` answers without a search: the
+    direct segment from the thumb's free start to the goal's thumb joints when the goal and
+    the segment are free, else None. One batched edge check for all the goals: a blocked
+    segment costs a few bisection rounds here, where one unreachable pre-shape's RRT* spends
+    its whole share of the budget."""
+    if not len(q_goals):
+        return []
+    idx = np.array(model.fingers[THUMB].actuated_index)
+    goals = np.stack([np.asarray(q, dtype=np.float64)[idx] for q in q_goals])
+    problem = thumb_problem(model, probes, world, q_start, q_goals[0])
+    assert problem.edges_valid is not None
+    start, _ = _free_start(model, problem)
+    out: list[np.ndarray | None] = [None] * len(goals)
+    if start is None:
+        return out
+    here = problem.start
+    ok = np.flatnonzero(problem.state_valid(goals))
+    if len(ok) == 0:
+        return out
+    free = problem.edges_valid(np.repeat(start[None], len(ok), axis=0), goals[ok])
+    for i in ok[np.asarray(free, dtype=bool)]:
+        out[i] = _path_from(here, start, np.stack([start, goals[i]]))
+    return out
 
 
 def thumb_back_off(problem: RRTStarProblem, closing: int, lower: float) -> np.ndarray | None:
@@ -449,15 +491,27 @@ def _thumb(
         _preshape(model, s.q_act, THUMB_CLOSING_JOINT, prm.preshape_backoff_rad) for s in touching
     ]
     ranked = _score(job, touching, q_pre)
-    # Paths for the best `max_candidates` while time lasts (each costs an edge check of some
-    # 70 states, or a search); the rest come back without one (path None), for the selection
-    # to complete should it need to go that far down (`path_for`).
+    # Every candidate whose direct segment is free gets it first (one batched check); then,
+    # while fewer than `max_candidates` have a path and time lasts, the best of the rest are
+    # searched. Searched in rank order alone, two or three pre-shapes behind the object (a
+    # bar's far side) spent the whole budget in RRT* and left free ones unchecked.
+    direct: list[np.ndarray | None] = [None] * len(ranked)
+    if clock() <= deadline:
+        direct = direct_thumb_paths(
+            model, probes, world, job.q_start, [c.q_preshape for c in ranked]
+        )
+    ranked = [
+        c if p is None else dataclasses.replace(c, path=readonly(p))
+        for c, p in zip(ranked, direct, strict=True)
+    ]
+    with_path = sum(p is not None for p in direct)
+    # The rest come back without a path (None), for the selection to search should it need
+    # to go that far down (`path_for`).
     out: list[Candidate] = []
     notes: list[str] = []
     late = False
-    with_path = 0
     for k, cand in enumerate(ranked):
-        if with_path == prm.max_candidates or late:
+        if cand.path is not None or with_path >= prm.max_candidates or late:
             out.append(cand)
             continue
         left = deadline - clock()
@@ -465,7 +519,7 @@ def _thumb(
             late = True
             out.append(cand)
             continue
-        # One candidate's RRT* may not eat the whole budget: the next may have a direct path.
+        # One candidate's RRT* may not eat the whole budget: the next may find a path.
         share = left if k == len(ranked) - 1 else min(left, 0.4 * job.budget_s)
         path, why = thumb_path(
             model, probes, world, job.q_start, cand.q_preshape, prm.rrt, share, job.seed + k, clock

@@ -1,0 +1,200 @@
+"""The thumb's direct paths, checked in one batch for all its candidates.
+
+Truth: an analytic cylinder in the hand frame (`service.eval.truth.object_sdf`) against the
+thumb's URDF capsules posed by FK (`tests.planning.test_closing.capsule_gap`), and, for the
+batching itself, the planner's state check evaluated one state at a time on the edge check's
+own grid (no bisection, no batch)."""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from planning.finger_jobs import (
+    THUMB,
+    THUMB_CLOSING_JOINT,
+    THUMB_EDGE_RESOLUTION_RAD,
+    FingerJob,
+    direct_thumb_paths,
+    run_finger_job,
+    thumb_path,
+    thumb_valid,
+)
+from tests.planning.test_closing import (
+    MODEL,
+    PARAMS,
+    SETTINGS,
+    STATE,
+    capsule_gap,
+    cylinder,
+    problem,
+)
+
+IDX = list(MODEL.fingers[THUMB].actuated_index)
+LINKS = MODEL.fingers[THUMB].links
+CENTRE = np.asarray(SETTINGS.workspace.nominal_grasp_centre_m)
+# The thumb's tip sweeps this cylinder at mid yaw (hand-model tip table, docs/benchmarks.md):
+# set where the direct segments from the open thumb to some goals cross it and others do not.
+PRIM, TRUTH = cylinder(CENTRE + np.array([0.04, -0.04, -0.01]), radius=0.02, height=0.08)
+PROBLEM = problem(PRIM)
+WORLD = STATE.world_for(PROBLEM)
+VALID = thumb_valid(MODEL, STATE.probes[THUMB], WORLD, MODEL.neutral())
+
+
+def goal_q(thumb: np.ndarray) -> np.ndarray:
+    q = MODEL.neutral()
+    q[IDX] = thumb
+    return q
+
+
+def free_on_the_grid(start: np.ndarray, goal: np.ndarray, valid=VALID) -> bool:
+    """The segment's states THUMB_EDGE_RESOLUTION_RAD apart at most, ends included, each
+    checked on its own by `valid` (the planner's state check)."""
+    pieces = max(1, math.ceil(float(np.linalg.norm(goal - start)) / THUMB_EDGE_RESOLUTION_RAD))
+    return all(
+        bool(valid((start + (i / pieces) * (goal - start))[None])[0]) for i in range(pieces + 1)
+    )
+
+
+def truth_gap(start: np.ndarray, goal: np.ndarray, truth: dict = TRUTH) -> float:
+    """The thumb capsules' smallest gap to the true cylinder along the segment (5 mrad
+    apart)."""
+    n = max(2, math.ceil(float(np.linalg.norm(goal - start)) / 0.005) + 1)
+    return min(
+        capsule_gap(goal_q(start + s * (goal - start)), truth, LINKS) for s in np.linspace(0, 1, n)
+    )
+
+
+thumb_states = st.lists(
+    st.tuples(*(st.floats(float(MODEL.lower_act[j]), float(MODEL.upper_act[j])) for j in IDX)),
+    min_size=1,
+    max_size=12,
+)
+
+
+@settings(max_examples=15, deadline=None)
+@given(thumb_states)
+def test_the_batch_answers_as_each_segment_checked_on_its_own(goals: list[tuple]) -> None:
+    """From the open thumb to any goals: a direct path exactly where the goal and every state
+    of the edge check's grid are free, and then the two-state path itself."""
+    start = MODEL.neutral()[IDX]
+    thumbs = np.array(goals, dtype=np.float64)
+    paths = direct_thumb_paths(
+        MODEL, STATE.probes[THUMB], WORLD, MODEL.neutral(), [goal_q(g) for g in thumbs]
+    )
+    assert len(paths) == len(thumbs)
+    for g, path in zip(thumbs, paths, strict=True):
+        assert (path is not None) == free_on_the_grid(start, g)
+        if path is not None:
+            assert np.allclose(path, [start, g])
+
+
+def test_direct_paths_against_the_true_cylinder() -> None:
+    """Goals over the thumb's joint box (seeded): every segment the capsules clear by 4 mm
+    has its direct path, and none that cuts 2 mm into the true cylinder has one. The band
+    between is the probes' margin: they meet the target's surface points as 1.5 mm balls 3 mm
+    apart, so a segment 2 mm clear of the true surface can count as blocked (it did, once, in
+    these 40). Both kinds must occur, or the cylinder is not where the test means it to be."""
+    rng = np.random.default_rng(7)
+    lo, hi = MODEL.lower_act[IDX], MODEL.upper_act[IDX]
+    thumbs = lo + rng.uniform(size=(40, 3)) * (hi - lo)
+    start = MODEL.neutral()[IDX]
+    paths = direct_thumb_paths(
+        MODEL, STATE.probes[THUMB], WORLD, MODEL.neutral(), [goal_q(g) for g in thumbs]
+    )
+    clear = crossing = 0
+    for g, path in zip(thumbs, paths, strict=True):
+        gap = truth_gap(start, g)
+        if gap > 0.004:
+            clear += 1
+            assert path is not None, (g, gap)
+        elif gap < -0.002:
+            crossing += 1
+            assert path is None, (g, gap)
+    assert clear >= 5 and crossing >= 5, (clear, crossing)
+
+
+def test_a_thumb_resting_on_the_object_starts_its_direct_paths_backed_off() -> None:
+    """After a failed closing the thumb rests in the object: each direct path goes first to
+    where the closing joint, opened, frees it (the capsules clear of the true cylinder
+    there), as `thumb_path` answers one goal at a time without a search."""
+    start = None
+    for yaw in np.linspace(
+        MODEL.lower_act[THUMB_CLOSING_JOINT], MODEL.upper_act[THUMB_CLOSING_JOINT], 200
+    ):
+        q = MODEL.neutral()
+        q[THUMB_CLOSING_JOINT] = yaw
+        if capsule_gap(q, TRUTH, LINKS) < -0.002:
+            start = q
+            break
+    assert start is not None, "the closing thumb never enters the cylinder"
+    goals = [goal_q(MODEL.neutral()[IDX]), goal_q(np.array([0.3, 0.0, 0.2]))]
+    batch = direct_thumb_paths(MODEL, STATE.probes[THUMB], WORLD, start, goals)
+    for goal, path in zip(goals, batch, strict=True):
+        one, _ = thumb_path(
+            MODEL, STATE.probes[THUMB], WORLD, start, goal, SETTINGS.planning.rrt, 0.0, 0
+        )
+        assert (path is None) == (one is None)
+        if path is None:
+            continue
+        assert np.allclose(path, one)
+        assert np.allclose(path[0], start[IDX])
+        backed = goal_q(path[1])
+        assert backed[THUMB_CLOSING_JOINT] < start[THUMB_CLOSING_JOINT]
+        assert capsule_gap(backed, TRUTH, LINKS) > 0.0
+
+
+def test_pre_shapes_behind_the_object_do_not_starve_the_free_ones() -> None:
+    """A cylinder where the thumb's best-scored pre-shapes are reached only around it (their
+    direct segments blocked) and lower-scored ones directly; the job's clock advances 1 ms at
+    every reading, so each RRT* spends its share of the 40 ms in a few iterations, as searches
+    for unreachable pre-shapes did on this machine. Every candidate whose direct segment is
+    free must come back with it, and the capsules must clear the true cylinder along it.
+    Before, the paths went in score order while time lasted: the searches spent the budget
+    and the free candidates further down came back without one."""
+    prim, truth = cylinder(CENTRE + np.array([0.03, -0.04, 0.0]))
+    p = problem(prim)
+    ticks = iter(np.arange(0.0, 1e3, 0.001))
+
+    def clock() -> float:
+        return float(next(ticks))
+
+    params = dataclasses.replace(PARAMS, max_candidates=3)
+    out = run_finger_job(STATE, FingerJob(THUMB, p, MODEL.neutral(), params, budget_s=0.04), clock)
+    valid = thumb_valid(MODEL, STATE.probes[THUMB], STATE.world_for(p), MODEL.neutral())
+    start = MODEL.neutral()[IDX]
+    free = [free_on_the_grid(start, np.asarray(c.q_preshape)[IDX], valid) for c in out.candidates]
+    # The scene is what the test means: a blocked candidate scored above a free one.
+    assert any(free) and not free[0], free
+    for c, f in zip(out.candidates, free, strict=True):
+        if f:
+            assert c.path is not None and len(c.path) == 2
+            goal = np.asarray(c.q_preshape)[IDX]
+            assert truth_gap(start, goal, truth) > -3e-4
+        elif c.path is not None:  # found by RRT*: free at 5 mrad steps by the capsules
+            for a, b in itertools.pairwise(c.path):
+                assert truth_gap(a, b, truth) > -3e-4
+
+
+def test_a_goal_in_contact_has_no_direct_path_though_the_way_to_it_is_free() -> None:
+    """The open thumb closed along its yaw, 1 mrad at a time, up to the first state the
+    planner's check refuses (the capsules then within a few mm of the true cylinder): the
+    segment there is free up to its end, and the end is not, so no path; one step short of it
+    there is one."""
+    q = MODEL.neutral()
+    lo, hi = MODEL.lower_act[THUMB_CLOSING_JOINT], MODEL.upper_act[THUMB_CLOSING_JOINT]
+    yaws = np.arange(q[THUMB_CLOSING_JOINT], hi, 0.001)
+    states = np.repeat(q[IDX][None], len(yaws), axis=0)
+    states[:, IDX.index(THUMB_CLOSING_JOINT)] = yaws
+    refused = np.flatnonzero(~VALID(states))
+    assert len(refused) and refused[0] > 0 and lo <= yaws[0]
+    touch, before = goal_q(states[refused[0]]), goal_q(states[refused[0] - 1])
+    assert -0.002 < capsule_gap(touch, TRUTH, LINKS) < 0.005
+    paths = direct_thumb_paths(MODEL, STATE.probes[THUMB], WORLD, MODEL.neutral(), [touch, before])
+    assert paths[0] is None
+    assert paths[1] is not None and np.allclose(paths[1][-1], before[IDX])
