@@ -54,6 +54,10 @@ THUMB_STEP_RAD = 0.25
 # of this, at most this far, before its path is planned.
 THUMB_BACK_OFF_STEP_RAD = 0.05
 THUMB_BACK_OFF_MAX_RAD = 0.6
+# One thumb candidate's RRT* in the job gets at most this share of its budget (the last
+# candidate excepted): a pre-shape the thumb reaches only around the object can fill the
+# tree's nodes without a path, and the next candidate may have one.
+THUMB_SEARCH_SHARE = 0.4
 
 
 @dataclass(frozen=True)
@@ -99,8 +103,9 @@ class Candidate:
     stop: Stop
     score: float
     terms: dict[str, float]
-    path: np.ndarray | None = None  # thumb: (k, 3) joint path from its start to q_preshape,
-    # None for candidates the job ranked but had no time (or need) to plan a path to
+    path: np.ndarray | None = None  # thumb: (k, 3) joint path from its start to q_preshape;
+    # None where its direct segment is blocked (or was not checked: no time) and the job did
+    # not search it (enough others had a path, or no time), for the selection to search
 
 
 @dataclass(frozen=True, eq=False)
@@ -342,7 +347,8 @@ def thumb_problem(
         upper=model.upper_act[idx],
         state_valid=valid,
         goal=np.asarray(q_goal, dtype=np.float64)[idx],
-        # RRT* asks edges only between states it found valid (`thumb_path` checks its ends).
+        # RRT* asks edges only between states it found valid (`thumb_path` and
+        # `direct_thumb_paths` check the ends).
         edges_valid=interpolating_edges_valid(valid, THUMB_EDGE_RESOLUTION_RAD, check_ends=False),
     )
 
@@ -352,23 +358,24 @@ def thumb_rrt_settings(rrt: RRTStarSettings, seed: int) -> RRTStarSettings:
     return dataclasses.replace(rrt, step_m=max(rrt.step_m, THUMB_STEP_RAD), seed=seed)
 
 
-def _free_start(model: HandModel, problem: RRTStarProblem) -> tuple[np.ndarray | None, str]:
-    """Where the thumb's path may start: its joints now, or, when it rests on the object after
-    a failed closing, backed off the way it came (its closing joint opened); (None, why) when
-    neither is free."""
+def _free_start(model: HandModel, problem: RRTStarProblem) -> tuple[np.ndarray | None, bool, str]:
+    """Where the thumb's path may start: (its joints now, False), or, when it rests on the
+    object after a failed closing, (backed off the way it came, its closing joint opened,
+    True); (None, False, why) when neither is free."""
     start = problem.start
     if bool(problem.state_valid(start[None])[0]):
-        return start, ""
+        return start, False, ""
     closing = list(model.fingers[THUMB].actuated_index).index(THUMB_CLOSING_JOINT)
     backed_off = thumb_back_off(problem, closing, model.lower_act[THUMB_CLOSING_JOINT])
     if backed_off is None:
-        return None, "the thumb touches something at its current joints"
-    return backed_off, ""
+        return None, False, "the thumb touches something at its current joints"
+    return backed_off, True, ""
 
 
-def _path_from(here: np.ndarray, start: np.ndarray, path: np.ndarray) -> np.ndarray:
-    """A path that begins at `start`, from where the thumb is (`here`)."""
-    return path if start is here else np.vstack([here, path])
+def _path_from(here: np.ndarray, backed_off: bool, path: np.ndarray) -> np.ndarray:
+    """A path that begins at its free start: from where the thumb is (`here`) when that
+    start was backed off."""
+    return np.vstack([here, path]) if backed_off else path
 
 
 def thumb_path(
@@ -389,13 +396,13 @@ def thumb_path(
     assert problem.edges_valid is not None and goal is not None
     if not bool(problem.state_valid(goal[None])[0]):
         return None, "the thumb's pre-shape touches something"
-    start, why = _free_start(model, problem)
+    start, backed_off, why = _free_start(model, problem)
     if start is None:
         return None, why
-    if start is not here:
+    if backed_off:
         problem = dataclasses.replace(problem, start=start)
     if problem.edges_valid(start[None], goal[None])[0]:
-        return _path_from(here, start, np.stack([start, goal])), ""
+        return _path_from(here, backed_off, np.stack([start, goal])), ""
     if budget_s <= 0.0:
         return None, "no time left for the thumb's RRT*"
     result = plan(
@@ -407,7 +414,7 @@ def thumb_path(
     )
     if not result.solved or result.path is None:
         return None, f"RRT* found no thumb path ({result.reason})"
-    return _path_from(here, start, np.array(result.path)), ""
+    return _path_from(here, backed_off, np.array(result.path)), ""
 
 
 def direct_thumb_paths(
@@ -428,17 +435,17 @@ def direct_thumb_paths(
     goals = np.stack([np.asarray(q, dtype=np.float64)[idx] for q in q_goals])
     problem = thumb_problem(model, probes, world, q_start, q_goals[0])
     assert problem.edges_valid is not None
-    start, _ = _free_start(model, problem)
+    here = problem.start
+    start, backed_off, _ = _free_start(model, problem)
     out: list[np.ndarray | None] = [None] * len(goals)
     if start is None:
         return out
-    here = problem.start
     ok = np.flatnonzero(problem.state_valid(goals))
     if len(ok) == 0:
         return out
     free = problem.edges_valid(np.repeat(start[None], len(ok), axis=0), goals[ok])
     for i in ok[np.asarray(free, dtype=bool)]:
-        out[i] = _path_from(here, start, np.stack([start, goals[i]]))
+        out[i] = _path_from(here, backed_off, np.stack([start, goals[i]]))
     return out
 
 
@@ -496,7 +503,7 @@ def _thumb(
     # searched. Searched in rank order alone, two or three pre-shapes behind the object (a
     # bar's far side) spent the whole budget in RRT* and left free ones unchecked.
     direct: list[np.ndarray | None] = [None] * len(ranked)
-    if clock() <= deadline:
+    if clock() < deadline:
         direct = direct_thumb_paths(
             model, probes, world, job.q_start, [c.q_preshape for c in ranked]
         )
@@ -505,8 +512,8 @@ def _thumb(
         for c, p in zip(ranked, direct, strict=True)
     ]
     with_path = sum(p is not None for p in direct)
-    # The rest come back without a path (None), for the selection to search should it need
-    # to go that far down (`path_for`).
+    # The rest come back without a path (None), for the selection to search should it come
+    # to them (`path_for`).
     out: list[Candidate] = []
     notes: list[str] = []
     late = False
@@ -519,8 +526,7 @@ def _thumb(
             late = True
             out.append(cand)
             continue
-        # One candidate's RRT* may not eat the whole budget: the next may find a path.
-        share = left if k == len(ranked) - 1 else min(left, 0.4 * job.budget_s)
+        share = left if k == len(ranked) - 1 else min(left, THUMB_SEARCH_SHARE * job.budget_s)
         path, why = thumb_path(
             model, probes, world, job.q_start, cand.q_preshape, prm.rrt, share, job.seed + k, clock
         )

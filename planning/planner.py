@@ -620,8 +620,9 @@ class GraspPlanner:
     ) -> _Choice | None:
         """The first thumb of `thumbs` (in their order) that makes a consistent set with the
         curl fingers, conflicting ones dropped (`drop_conflicting`, at most `per_set` checks
-        per thumb), within `max_combinations` checks in all. A thumb ranked below the job's
-        planned paths gets its path here (in `job`'s problem) while the budget lasts."""
+        per thumb), within `max_combinations` checks in all. A thumb that came without a path
+        (its direct segment blocked and not searched, or not checked for lack of time) gets
+        its path here (in `job`'s problem) while the plan's budget lasts."""
         budget = self.settings.params.grasp.max_combinations
         tried = 0
         for th in thumbs:

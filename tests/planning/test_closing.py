@@ -247,16 +247,17 @@ def test_the_thumb_job_on_a_cylinder() -> None:
     assert out.candidates and not out.late
     scores = [c.score for c in out.candidates]
     assert scores == sorted(scores, reverse=True)
-    # The best candidates get their paths (all of them when there are few).
+    # Every free direct segment is a path, and searches go on until max_candidates have one
+    # (all of them when there are few): no candidate is left without one before that.
     with_path = [c.path is not None for c in out.candidates]
-    assert sum(with_path) == min(len(with_path), PARAMS.max_candidates)
+    assert sum(with_path) >= min(len(with_path), PARAMS.max_candidates)
     links = MODEL.fingers[THUMB].links
     world = STATE.world_for(p)
     for c in out.candidates:
         assert c.stop.touched
         assert abs(float(object_sdf(c.stop.contact_hand, truth)[0])) <= 1e-3
         assert capsule_gap(np.asarray(c.q_grasp), truth, links) >= -3e-4
-        if c.path is None:  # ranked past the paths the job plans (PARAMS.max_candidates)
+        if c.path is None:  # blocked, and not searched: max_candidates others had a path
             continue
         # Its path: from the start's thumb joints to the pre-shape's, free at 5 mrad steps.
         assert np.allclose(c.path[0], MODEL.neutral()[:3]) and np.allclose(

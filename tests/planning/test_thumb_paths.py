@@ -135,6 +135,7 @@ def test_a_thumb_resting_on_the_object_starts_its_direct_paths_backed_off() -> N
     assert start is not None, "the closing thumb never enters the cylinder"
     goals = [goal_q(MODEL.neutral()[IDX]), goal_q(np.array([0.3, 0.0, 0.2]))]
     batch = direct_thumb_paths(MODEL, STATE.probes[THUMB], WORLD, start, goals)
+    assert batch[0] is not None  # opening the thumb again is free once it is backed off
     for goal, path in zip(goals, batch, strict=True):
         one, _ = thumb_path(
             MODEL, STATE.probes[THUMB], WORLD, start, goal, SETTINGS.planning.rrt, 0.0, 0
@@ -169,8 +170,10 @@ def test_pre_shapes_behind_the_object_do_not_starve_the_free_ones() -> None:
     valid = thumb_valid(MODEL, STATE.probes[THUMB], STATE.world_for(p), MODEL.neutral())
     start = MODEL.neutral()[IDX]
     free = [free_on_the_grid(start, np.asarray(c.q_preshape)[IDX], valid) for c in out.candidates]
-    # The scene is what the test means: a blocked candidate scored above a free one.
+    # The scene is what the test means: the best-scored candidate's pre-shape is free but its
+    # direct segment is not (so it takes a search), and a free one is scored below it.
     assert any(free) and not free[0], free
+    assert bool(valid(np.asarray(out.candidates[0].q_preshape)[IDX][None])[0])
     for c, f in zip(out.candidates, free, strict=True):
         if f:
             assert c.path is not None and len(c.path) == 2
