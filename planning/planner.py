@@ -176,6 +176,8 @@ class GraspPlanner:
         # `_on_target` at the start joints, per collision scene (per plan)
         self._on_target_at_start: dict[tuple[int, bytes], frozenset[str]] = {}
         self._thumb_edge_cache: dict[bytes, bool] = {}
+        # Per plan: why the selection and the fallback found no set (for the answer).
+        self._why_not: dict[str, str] = {}
 
     # --- the whole plan --------------------------------------------------------------------
 
@@ -286,6 +288,7 @@ class GraspPlanner:
         )
         self._base_job, self._deadline = base_job, deadline
         self._thumb_edge_cache = {}
+        self._why_not = {}
         scenes: list[CollisionScene] = []
 
         def build_grasp_scene() -> None:
@@ -339,12 +342,15 @@ class GraspPlanner:
                 # Off-centre and no grasp from here: moving the hand is what would help.
                 timings["total"] = (self._clock() - t0) * 1e3
                 return self._out_of_reach(offset, timings, "and no grasp was found from here")
-            detail = "; ".join(f"{f}: {r}" for f, r in reasons.items() if r)
+            detail = "; ".join(
+                [f"{f}: {r}" for f, r in reasons.items() if r]
+                + [f"{stage}: {why}" for stage, why in self._why_not.items() if why]
+            )
             low = self._too_low_for_the_side(scene.target, plane_hand, q0, request.wrist)
             timings["total"] = (self._clock() - t0) * 1e3
             return NoFeasibleGrasp(
                 "no collision-free grasp with the thumb against the fingers was found, the "
-                f"shape-based fallback included ({detail or 'every set conflicted'}): "
+                f"shape-based fallback included ({detail or 'no set of contacts was tried'}): "
                 + (low or "move the hand or the object and try again"),
                 timings,
                 finger_reasons=reasons,
@@ -567,7 +573,12 @@ class GraspPlanner:
             if f in outcomes and outcomes[f].candidates
         }
         thumb = outcomes.get(THUMB)
-        if thumb is None or not thumb.candidates or len(curl) < tol.min_curl:
+        if thumb is None or not thumb.candidates:
+            return None  # the thumb's job says why (`finger_reasons`)
+        if len(curl) < tol.min_curl:
+            self._why_not["selection"] = (
+                f"{_fingers_found(len(curl))} a contact, {tol.min_curl} needed with the thumb"
+            )
             return None
         mean_n = np.mean([c.stop.normal_hand for c in curl.values()], axis=0)
         mean_n /= max(float(np.linalg.norm(mean_n)), 1e-12)
@@ -576,6 +587,9 @@ class GraspPlanner:
         ]
         if not opposed:
             notes.append("no thumb contact opposes the fingers' contacts")
+            self._why_not["selection"] = (
+                f"none of the thumb's {len(thumb.candidates)} contacts opposes the fingers'"
+            )
             return None
         problem = self._base_job.problem
         if problem.plane is not None:
@@ -598,10 +612,11 @@ class GraspPlanner:
             return self._check(c, sources, "planned", scene, q0, tol)
 
         budget = self.settings.params.grasp.max_combinations
-        choice = self._first_consistent(
+        choice, why = self._first_consistent(
             opposed, curl, check, tol.min_curl, budget, self._base_job, notes, "re-sampling"
         )
         if choice is None:
+            self._why_not["selection"] = why
             return None
         dropped = [f for f in CURL_FINGERS if choice.chosen[f] is None and f in curl]
         extra = (f"{', '.join(dropped)} left open (conflict)",) if dropped else ()
@@ -617,32 +632,33 @@ class GraspPlanner:
         job: FingerJob,
         notes: list[str],
         what: str,
-    ) -> _Choice | None:
+    ) -> tuple[_Choice | None, str]:
         """The first thumb of `thumbs` (in their order) that makes a consistent set with the
         curl fingers, conflicting ones dropped (`drop_conflicting`, at most `per_set` checks
         per thumb), within `max_combinations` checks in all. A thumb that came without a path
         (its direct segment blocked and not searched, or not checked for lack of time) gets
-        its path here (in `job`'s problem) while the plan's budget lasts."""
+        its path here (in `job`'s problem) while the plan's budget lasts. Without one, (None,
+        why) for the person."""
         budget = self.settings.params.grasp.max_combinations
-        tried = 0
+        tried = pathless = 0
         for th in thumbs:
             if th.path is None:
                 left = self._deadline - self._clock()
-                if left <= 0.0:
-                    continue  # out of budget: only candidates that have a path count
-                th = path_for(self._state, job, th, left, self._clock)
-                if th is None:
+                found = None if left <= 0.0 else path_for(self._state, job, th, left, self._clock)
+                if found is None:  # out of budget: only candidates that have a path count
+                    pathless += 1
                     continue
+                th = found
             chosen: dict[str, Candidate | None] = {f: curl.get(f) for f in CURL_FINGERS}
             chosen[THUMB] = th
             choice, used = drop_conflicting(chosen, check, min_curl, min(per_set, budget - tried))
             tried += used
             if choice is not None:
-                return choice
+                return choice, ""
             if tried >= budget:
                 notes.append(f"{what} stopped after {budget} sets")
-                break
-        return None
+                return None, f"the {tried} sets of contacts checked all conflicted (the limit)"
+        return None, _why_no_set(len(thumbs), pathless, tried)
 
     def _fallback(
         self,
@@ -675,9 +691,14 @@ class GraspPlanner:
         # in its own order; a thumb path still to plan is planned on the fallback's surface.
         curl = {f: fb.chosen.get(f) for f in CURL_FINGERS}
         job = dataclasses.replace(base_job, finger=THUMB, problem=fb.surface)
-        return self._first_consistent(
+        choice, why = self._first_consistent(
             fb.thumbs, curl, check, 1, len(CURL_FINGERS) + 1, job, notes, "the fallback"
         )
+        if choice is None:
+            # Its own notes say why when it found no thumb to try (no touch, none opposed).
+            found = [n for n in fb.notes if n.startswith("thumb:")] if not fb.thumbs else []
+            self._why_not["fallback"] = "; ".join(found) or why
+        return choice
 
     # --- consistency -----------------------------------------------------------------------
 
@@ -988,6 +1009,22 @@ def thumb_edge_held(
     return bool(
         below_rim(problem.points, problem.plane.normal, thumb_contact[None], depth_m, radius_m)[0]
     )
+
+
+def _fingers_found(n: int) -> str:
+    return {0: "no finger found", 1: "one finger found"}.get(n, f"{n} fingers found")
+
+
+def _why_no_set(thumbs: int, pathless: int, tried: int) -> str:
+    """Why none of `thumbs` thumb contacts made a consistent set: `pathless` of them got no
+    path to their pre-shape (none found, or no time left), the others conflicted in `tried`
+    checks."""
+    if thumbs == 0:
+        return "no thumb contact to try"
+    if pathless == thumbs:
+        return f"no path to any of the thumb's {thumbs} pre-shapes was found"
+    tail = f" ({pathless} thumb contacts without a path)" if pathless else ""
+    return f"every set of contacts conflicted, {tried} checked{tail}"
 
 
 def drop_conflicting(

@@ -20,6 +20,7 @@ from config import GraspdSettings, load_settings
 from planning.finger_jobs import warm_worker
 from planning.grasp_types import (
     GraspPlan,
+    NoFeasibleGrasp,
     NoObjectModel,
     OutOfReach,
     PlanningTimeout,
@@ -325,6 +326,50 @@ class JumpingClock:
     def __call__(self) -> float:
         self.t += self.step
         return self.t
+
+
+def test_no_opposed_thumb_is_said_so_not_a_conflict(
+    settings: GraspdSettings, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Every thumb contact turned to face the way the curl fingers' contacts face (by
+    construction none opposes them: -n_thumb . n_fingers = -1), and the fallback finding no
+    thumb touch to try: no finger's job failed, so the answer must name what did, with the
+    count of thumb contacts, not a conflict among sets that were never checked (it said
+    "every set conflicted")."""
+    from planning import planner as planner_mod
+    from planning.fallback import FallbackGrasp
+
+    scene, _ = perceive_shot(settings)
+    planner = make_planner(settings, roomy=True)
+    run_fingers = planner._run_fingers
+    counted: list[int] = []
+
+    def turned(base_job, deadline, meanwhile):
+        outcomes, failed = run_fingers(base_job, deadline, meanwhile)
+        curl = [o.candidates[0].stop.normal_hand for f, o in outcomes.items() if f != "thumb"]
+        facing = np.mean(curl, axis=0) / np.linalg.norm(np.mean(curl, axis=0))
+        thumb = outcomes["thumb"]
+        assert thumb.candidates and len(curl) >= 2  # the cylinder in front: all touch
+        cands = tuple(
+            dataclasses.replace(c, stop=dataclasses.replace(c.stop, normal_hand=facing))
+            for c in thumb.candidates
+        )
+        counted.append(len(cands))
+        outcomes["thumb"] = dataclasses.replace(thumb, candidates=cands)
+        return outcomes, failed
+
+    def no_thumb(state, base_job, problem, *args, **kw):
+        note = ("thumb: no touch opposes the fingers' contacts",)
+        return FallbackGrasp("fallback_power", {}, note, (), problem)
+
+    monkeypatch.setattr(planner, "_run_fingers", turned)
+    monkeypatch.setattr(planner_mod, "fallback_grasp", no_thumb)
+    result = planner.plan(scene, planner.model.neutral())
+    assert isinstance(result, NoFeasibleGrasp), result
+    assert not result.finger_reasons
+    assert f"selection: none of the thumb's {counted[0]} contacts opposes" in result.reason
+    assert "fallback: thumb: no touch opposes the fingers' contacts" in result.reason
+    assert "conflicted" not in result.reason
 
 
 def test_a_spent_budget_is_a_planning_timeout(settings: GraspdSettings) -> None:
