@@ -106,6 +106,7 @@ class Candidate:
     path: np.ndarray | None = None  # thumb: (k, 3) joint path from its start to q_preshape;
     # None where its direct segment is blocked (or was not checked: no time) and the job did
     # not search it (enough others had a path, or no time), for the selection to search
+    direct_checked: bool = False  # thumb: its direct segment was checked (path None: blocked)
 
 
 @dataclass(frozen=True, eq=False)
@@ -502,16 +503,9 @@ def _thumb(
     # while fewer than `max_candidates` have a path and time lasts, the best of the rest are
     # searched. Searched in rank order alone, two or three pre-shapes behind the object (a
     # bar's far side) spent the whole budget in RRT* and left free ones unchecked.
-    direct: list[np.ndarray | None] = [None] * len(ranked)
     if clock() < deadline:
-        direct = direct_thumb_paths(
-            model, probes, world, job.q_start, [c.q_preshape for c in ranked]
-        )
-    ranked = [
-        c if p is None else dataclasses.replace(c, path=readonly(p))
-        for c, p in zip(ranked, direct, strict=True)
-    ]
-    with_path = sum(p is not None for p in direct)
+        ranked = _with_direct(model, probes, world, job.q_start, ranked)
+    with_path = sum(c.path is not None for c in ranked)
     # The rest come back without a path (None), for the selection to search should it come
     # to them (`path_for`).
     out: list[Candidate] = []
@@ -537,6 +531,47 @@ def _thumb(
         out.append(dataclasses.replace(cand, path=readonly(path)))
     note = "" if with_path else "; ".join(dict.fromkeys(notes)) or "no time for a thumb path"
     return out, late, note
+
+
+def _with_direct(
+    model: HandModel,
+    probes: FingerProbes,
+    world: ContactWorld,
+    q_start: np.ndarray,
+    cands: Sequence[Candidate],
+) -> list[Candidate]:
+    """`cands`, each marked `direct_checked`, with its direct segment as its path where the
+    segment is free (one `direct_thumb_paths` batch)."""
+    direct = direct_thumb_paths(model, probes, world, q_start, [c.q_preshape for c in cands])
+    return [
+        dataclasses.replace(c, path=c.path if p is None else readonly(p), direct_checked=True)
+        for c, p in zip(cands, direct, strict=True)
+    ]
+
+
+def with_direct_paths(
+    state: WorkerState, job: FingerJob, cands: Sequence[Candidate]
+) -> list[Candidate]:
+    """`cands` in their order, those without a path whose direct segment nobody checked
+    (the thumb's job ran out of time in its sweep) checked now, in one batch in `job`'s
+    problem: a free one gets the segment as its path. The selection does this before it
+    searches any: searched one by one, the first blocked candidate's RRT* could spend what
+    was left of the plan's budget, and the free ones after it went unchecked (traced on a
+    relaxed replan of random_urdfs/641, whose 72-posture sweep had spent the job's budget)."""
+    todo = [k for k, c in enumerate(cands) if c.path is None and not c.direct_checked]
+    out = list(cands)
+    if not todo:
+        return out
+    checked = _with_direct(
+        state.model,
+        state.probes[THUMB],
+        state.world_for(job.problem),
+        job.q_start,
+        [cands[k] for k in todo],
+    )
+    for k, c in zip(todo, checked, strict=True):
+        out[k] = c
+    return out
 
 
 def path_for(

@@ -68,6 +68,7 @@ from planning.finger_jobs import (
     JobParams,
     path_for,
     run_finger_job,
+    with_direct_paths,
     worker_state,
 )
 from planning.grasp_problem import GraspProblem, conservative_primitive, problem_from_scene
@@ -641,6 +642,8 @@ class GraspPlanner:
         why) for the person."""
         budget = self.settings.params.grasp.max_combinations
         tried = pathless = 0
+        if self._clock() < self._deadline:
+            thumbs = with_direct_paths(self._state, job, thumbs)
         for th in thumbs:
             if th.path is None:
                 left = self._deadline - self._clock()

@@ -372,6 +372,53 @@ def test_no_opposed_thumb_is_said_so_not_a_conflict(
     assert "conflicted" not in result.reason
 
 
+def test_the_selection_searches_no_thumb_whose_direct_segment_is_free(
+    settings: GraspdSettings, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The thumb's job returns its candidates as a job whose sweep spent the budget does:
+    without paths, their direct segments unchecked. The selection must check those in one
+    batch before it searches any: every candidate it still searches (`path_for`) has a
+    blocked direct segment (`thumb_path` with no time for RRT* finds none), and the plan's
+    thumb path is a direct segment or a search's. One by one, the first candidate's search
+    could spend what was left of the budget before a free one was reached."""
+    from planning import planner as planner_mod
+    from planning.finger_jobs import run_finger_job, thumb_path
+
+    def late_thumb(state, job, clock=None):
+        out = run_finger_job(state, job, clock)
+        if job.finger != "thumb":
+            return out
+        bare = tuple(
+            dataclasses.replace(c, path=None, direct_checked=False) for c in out.candidates
+        )
+        return dataclasses.replace(out, candidates=bare)
+
+    searched = []
+    path_for = planner_mod.path_for
+
+    def recording(state, job, cand, budget_s, clock=time.perf_counter):
+        direct, _ = thumb_path(
+            state.model,
+            state.probes["thumb"],
+            state.world_for(job.problem),
+            job.q_start,
+            cand.q_preshape,
+            job.params.rrt,
+            0.0,
+            job.seed,
+        )
+        searched.append(direct)
+        return path_for(state, job, cand, budget_s, clock)
+
+    monkeypatch.setattr(planner_mod, "path_for", recording)
+    scene, _ = perceive_shot(settings)
+    planner = make_planner(settings, roomy=True, job_fn=late_thumb)
+    plan = planner.plan(scene, planner.model.neutral())
+    assert isinstance(plan, GraspPlan), plan
+    assert all(direct is None for direct in searched), searched
+    assert plan.thumb_path is not None and len(plan.thumb_path) >= 2
+
+
 def test_a_spent_budget_is_a_planning_timeout(settings: GraspdSettings) -> None:
     scene, _ = perceive_shot(settings)
     planner = make_planner(settings, clock=JumpingClock(1.0))

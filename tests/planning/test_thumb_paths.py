@@ -24,6 +24,7 @@ from planning.finger_jobs import (
     run_finger_job,
     thumb_path,
     thumb_valid,
+    with_direct_paths,
 )
 from tests.planning.test_closing import (
     MODEL,
@@ -201,3 +202,35 @@ def test_a_goal_in_contact_has_no_direct_path_though_the_way_to_it_is_free() -> 
     paths = direct_thumb_paths(MODEL, STATE.probes[THUMB], WORLD, MODEL.neutral(), [touch, before])
     assert paths[0] is None
     assert paths[1] is not None and np.allclose(paths[1][-1], before[IDX])
+
+
+def test_what_a_late_job_left_unchecked_the_selection_checks_in_one_batch() -> None:
+    """The job's clock jumps a second at every reading, so its sweep spends the 40 ms and
+    every candidate comes back without a path and unchecked (as a relaxed replan's 72
+    postures did on a loaded machine). `with_direct_paths` then gives each whose direct
+    segment is free on the edge check's grid that segment, clear of the true cylinder, and
+    marks the others checked (blocked) without a path; a candidate checked already is
+    returned as it is. The scene is the one where the best-scored pre-shape is reached only
+    around the cylinder and lower-scored ones directly."""
+    prim, truth = cylinder(CENTRE + np.array([0.03, -0.04, 0.0]))
+    p = problem(prim)
+    ticks = iter(np.arange(0.0, 1e6, 1.0))
+    job = FingerJob(THUMB, p, MODEL.neutral(), PARAMS, budget_s=0.04)
+    late = run_finger_job(STATE, job, lambda: float(next(ticks)))
+    assert late.late and late.candidates
+    assert all(c.path is None and not c.direct_checked for c in late.candidates)
+    valid = thumb_valid(MODEL, STATE.probes[THUMB], STATE.world_for(p), MODEL.neutral())
+    start = MODEL.neutral()[IDX]
+    checked = with_direct_paths(STATE, job, late.candidates)
+    free = [free_on_the_grid(start, np.asarray(c.q_preshape)[IDX], valid) for c in checked]
+    assert any(free) and not all(free), free
+    for before, c, f in zip(late.candidates, checked, free, strict=True):
+        assert c.direct_checked and c.q_preshape is before.q_preshape
+        if f:
+            goal = np.asarray(c.q_preshape)[IDX]
+            assert c.path is not None and np.allclose(c.path, [start, goal])
+            assert truth_gap(start, goal, truth) > -3e-4
+        else:
+            assert c.path is None
+    again = with_direct_paths(STATE, job, checked)
+    assert all(a is b for a, b in zip(again, checked, strict=True))
