@@ -187,6 +187,8 @@ def _say(event: dict, t0: float) -> None:
         extra = f"grasp request -> first joint command {event['latency_ms']:.1f} ms"
     elif kind in (
         "grip",
+        "grip_lost",
+        "grip_back",
         "fault",
         "worker_lost",
         "control",

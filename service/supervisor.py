@@ -123,6 +123,7 @@ class Supervisor:
     _wrist_pending: bool = False
     _grip_centre: np.ndarray | None = None  # holding: where the object was in the hand
     _slipping: int = 0  # frames in a row with the object away from _grip_centre
+    _grip_lost: bool = False  # holding: grip control said the grip no longer holds (told once)
     _moved_frames: int = 0  # approaching: frames in a row with the object away from the plan's
     _fault_from: Mode = Mode.IDLE  # the mode a fault interrupted
     _waiting_since: int | None = None  # perceiving, or planning without a planner, since
@@ -350,14 +351,21 @@ class Supervisor:
             self.mode = Mode.HOLDING
             # The reference is the first scene seen with the hand closed: the fingers hide
             # part of the object, which moves its perceived centre.
-            self._grip_centre, self._slipping = None, 0
+            self._grip_centre, self._slipping, self._grip_lost = None, 0, False
             acts.append(self._event("holding"))
+        elif self.mode == Mode.HOLDING and bool(out.failed) != self._grip_lost:
+            # The object left the grip (the thumb's or every finger's contact gone, the fingers
+            # at rest): the person is told once, and again should it come back. The hand
+            # keeps holding where it is: only a release opens it.
+            self._grip_lost = bool(out.failed)
+            kind = "grip_lost" if out.failed else "grip_back"
+            acts.append(self._event(kind, detail=out.failed or "the grip holds again"))
         return acts
 
     def on_resume(self, fingers: tuple[str, ...]) -> list[Action]:
         """At start the hand was found gripping (contact on `fingers`): hold it."""
         self.mode = Mode.HOLDING
-        self._grip_centre = None
+        self._grip_centre, self._grip_lost = None, False
         return [self._event("holding", resumed=True, fingers=list(fingers))]
 
     def on_device(

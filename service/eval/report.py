@@ -307,6 +307,15 @@ def build_report(
             f"holding it in {len(knocked)} trial(s); {held} of them ended held all the same.",
             "",
         ]
+    lost = [r for r in rows if r.get("failure") in ("dropped", "slipped", "not_lifted")]
+    if lost:
+        told = sum(any(e.startswith("grip_lost") for e in r.get("events", ())) for r in lost)
+        lines += [
+            f"Of the {len(lost)} trial(s) whose object the lift or the hold left behind "
+            f"(dropped, slipped, not lifted), the hand said so itself (its `grip_lost` event: "
+            f"the thumb's or every finger's contact gone) in {told}.",
+            "",
+        ]
     failed = [r for r in rows if not r.get("success")]
     if failed:
         lines += ["Each failed trial:", ""]

@@ -1027,6 +1027,8 @@ def run_trial(
                         "grip",
                         "replanning on the next scene",
                         "out_of_reach",
+                        "grip_lost",
+                        "grip_back",
                     )
                     else ""
                 )

@@ -269,3 +269,34 @@ def test_the_report_counts_the_answers_too_low_for_the_side_grasp(tmp_path: Path
     rows = rows[3:]
     text = build_report(rows, None, tmp_path, "graspd bench grasp (test)").read_text()
     assert "ended on the answer" not in text
+
+
+def test_the_report_counts_the_lost_objects_the_hand_said_it_lost(tmp_path: Path) -> None:
+    """Staged outcomes: three trials whose object the lift left behind (two dropped, one
+    slipped), the hand's `grip_lost` event in two of them, and a no-plan trial with the event
+    (which does not count: nothing was lifted). The report states 2 of 3."""
+
+    def row(key: str, failure: str, events: tuple[str, ...]) -> dict:
+        return {
+            "cell": "bar/front/realsense",
+            "table": "extended",
+            "timings_ms": {},
+            "key": key,
+            "success": False,
+            "failure": failure,
+            "detail": "",
+            "events": events,
+        }
+
+    lost = "grip_lost (no finger in contact; lost on thumb, index)"
+    rows = [
+        row("a#0", "dropped", ("holding", lost)),
+        row("a#1", "dropped", ("holding",)),
+        row("a#2", "slipped", ("holding", "grip (thumb: slip)", lost)),
+        row("a#3", "no_plan", (lost,)),
+    ]
+    text = build_report(rows, None, tmp_path, "graspd bench grasp (test)").read_text()
+    assert "Of the 3 trial(s) whose object the lift or the hold left behind" in text
+    assert "every finger's contact gone) in 2." in text
+    text = build_report(rows[3:], None, tmp_path, "graspd bench grasp (test)").read_text()
+    assert "left behind" not in text

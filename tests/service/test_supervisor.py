@@ -428,6 +428,51 @@ def test_a_stall_in_mid_approach_replans_without_relaxing_and_stalls_have_their_
     assert "open" not in kinds(acts) and s.mode == Mode.IDLE
 
 
+def test_an_object_that_leaves_the_grip_while_held_is_said_once_and_the_hand_holds() -> None:
+    """Real grip control on hand-made states: holding with the thumb and three fingers, then
+    every contact gone and the fingers at rest for `slip_ticks` updates (the object fell out
+    of the hand). The person is told once (`grip_lost`, with grip control's why), the hand
+    neither opens nor replans, and mode stays holding; contact back on the thumb and a finger
+    is told once too (`grip_back`)."""
+    from config.o7 import ACTUATED_JOINTS, FINGERS
+    from drivers.types import HandState, JointFault
+    from service.control.grip import GripController
+
+    grip = GripController(SETTINGS.grip, LO, HI)
+    q = LO + 0.4 * (HI - LO)
+    grip.close(q, ("thumb", "index", "middle", "ring"), 5.0)
+    stamps = iter(range(1, 10**6))
+
+    def update(contact):
+        return grip.update(
+            HandState(
+                stamp_ns=next(stamps),
+                positions_rad=q,
+                velocities_rad_s=np.zeros(7),
+                joint_names=ACTUATED_JOINTS,
+                full_positions_rad=q,
+                full_velocities_rad_s=np.zeros(7),
+                contact_n=np.array(contact, dtype=float),
+                faults=(JointFault.NONE,) * 7,
+            )
+        )
+
+    s = sup()
+    to_holding(s)
+    held = (3.0, 3.0, 3.0, 3.0, 0.0)
+    assert update(held).holding
+    said = []
+    for k in range(3 * SETTINGS.grip.slip_ticks):
+        acts = s.on_grip(update((0.0,) * len(FINGERS)), (10 + k) * MS)
+        assert not {"open", "plan", "release"} & set(kinds(acts))
+        said += [a.data for a in acts if a.kind == "event" and a.data["event"] == "grip_lost"]
+    assert len(said) == 1 and said[0]["detail"].startswith("no finger in contact; lost on")
+    assert s.mode == Mode.HOLDING
+    back = [a.data["event"] for a in s.on_grip(update(held), 50 * MS) if a.kind == "event"]
+    assert back == ["grip_back"] and s.mode == Mode.HOLDING
+    assert not [a for a in s.on_grip(update(held), 51 * MS) if a.kind == "event"]
+
+
 def test_a_failed_grip_plans_again_and_never_opens() -> None:
     s = sup()
     data = to_planning(s)
