@@ -354,8 +354,8 @@ class Supervisor:
             self._grip_centre, self._slipping, self._grip_lost = None, 0, False
             acts.append(self._event("holding"))
         elif self.mode == Mode.HOLDING and bool(out.failed) != self._grip_lost:
-            # The object left the grip (the thumb's or every finger's contact gone, the fingers
-            # at rest): the person is told once, and again should it come back. The hand
+            # The object left the grip (the thumb's contact or every other finger's gone, the
+            # fingers at rest): the person is told once, and again should it come back. The hand
             # keeps holding where it is: only a release opens it.
             self._grip_lost = bool(out.failed)
             kind = "grip_lost" if out.failed else "grip_back"

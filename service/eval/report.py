@@ -313,7 +313,7 @@ def build_report(
         lines += [
             f"Of the {len(lost)} trial(s) whose object the lift or the hold left behind "
             f"(dropped, slipped, not lifted), the hand said so itself (its `grip_lost` event: "
-            f"the thumb's or every finger's contact gone) in {told}.",
+            f"the thumb's contact or every other finger's gone) in {told}.",
             "",
         ]
     failed = [r for r in rows if not r.get("success")]

@@ -297,6 +297,6 @@ def test_the_report_counts_the_lost_objects_the_hand_said_it_lost(tmp_path: Path
     ]
     text = build_report(rows, None, tmp_path, "graspd bench grasp (test)").read_text()
     assert "Of the 3 trial(s) whose object the lift or the hold left behind" in text
-    assert "every finger's contact gone) in 2." in text
+    assert "every other finger's gone) in 2." in text
     text = build_report(rows[3:], None, tmp_path, "graspd bench grasp (test)").read_text()
     assert "left behind" not in text
