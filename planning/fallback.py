@@ -277,6 +277,7 @@ def _precision_thumb(
         job.params.rrt,
         job.budget_s,
         job.seed,
+        clear_m=job.params.touch_tolerance_m,
     )
     if path is None:
         notes.append(f"thumb: {why}")

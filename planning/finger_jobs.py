@@ -23,6 +23,8 @@ probes and IK tables once per worker process.
 from __future__ import annotations
 
 import dataclasses
+import itertools
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
@@ -316,18 +318,31 @@ def thumb_valid(
 ) -> Callable[[np.ndarray], np.ndarray]:
     """(m, 3) thumb joints -> (m,) True where no thumb link touches the target or the
     environment (the other joints as q_template)."""
-    idx = np.array(model.fingers[THUMB].actuated_index)
+    gaps = thumb_gaps(model, probes, world, q_template)
 
     def valid(states: np.ndarray) -> np.ndarray:
+        return gaps(states) > 0.0
+
+    return valid
+
+
+def thumb_gaps(
+    model: HandModel, probes: FingerProbes, world: ContactWorld, q_template: np.ndarray
+) -> Callable[[np.ndarray], np.ndarray]:
+    """(m, 3) thumb joints -> (m,) the thumb's smallest surface gap to the target or the
+    environment (<= 0 touches; `closing._gaps`), the other joints as q_template."""
+    idx = np.array(model.fingers[THUMB].actuated_index)
+
+    def gaps(states: np.ndarray) -> np.ndarray:
         states = np.atleast_2d(states)
         qs = np.tile(q_template, (len(states), 1))
         qs[:, idx] = states
         pts = probe_points(model, probes, qs)
-        return (world.target_gaps(pts, probes.radius) > 0.0) & (
-            world.environment_gaps(pts, probes.radius) > 0.0
+        return np.minimum(
+            world.target_gaps(pts, probes.radius), world.environment_gaps(pts, probes.radius)
         )
 
-    return valid
+    return gaps
 
 
 def thumb_problem(
@@ -359,17 +374,29 @@ def thumb_rrt_settings(rrt: RRTStarSettings, seed: int) -> RRTStarSettings:
     return dataclasses.replace(rrt, step_m=max(rrt.step_m, THUMB_STEP_RAD), seed=seed)
 
 
-def _free_start(model: HandModel, problem: RRTStarProblem) -> tuple[np.ndarray | None, bool, str]:
+def _free_start(
+    model: HandModel,
+    probes: FingerProbes,
+    world: ContactWorld,
+    q_start: np.ndarray,
+    problem: RRTStarProblem,
+    clear_m: float,
+) -> tuple[np.ndarray | None, bool, str]:
     """Where the thumb's path may start: (its joints now, False), or, when it rests on the
-    object after a failed closing, (backed off the way it came, its closing joint opened,
-    True); (None, False, why) when neither is free."""
+    object after a failed closing or a halted approach, (backed off, True: its closing joint
+    opened the way it came, else the nearest move of its joints that only comes out of what
+    it touches to `clear_m` off it, `thumb_back_out`); (None, False, why) when none is free."""
     start = problem.start
     if bool(problem.state_valid(start[None])[0]):
         return start, False, ""
     closing = list(model.fingers[THUMB].actuated_index).index(THUMB_CLOSING_JOINT)
     backed_off = thumb_back_off(problem, closing, model.lower_act[THUMB_CLOSING_JOINT])
     if backed_off is None:
-        return None, False, "the thumb touches something at its current joints"
+        gaps = thumb_gaps(model, probes, world, np.asarray(q_start, dtype=np.float64))
+        backed_off = thumb_back_out(gaps, start, problem.lower, problem.upper, clear_m)
+    if backed_off is None:
+        why = "the thumb touches something at its current joints, and no move of them within "
+        return None, False, f"{why}{THUMB_BACK_OFF_MAX_RAD:.1f} rad comes out of it"
     return backed_off, True, ""
 
 
@@ -389,15 +416,19 @@ def thumb_path(
     budget_s: float,
     seed: int,
     clock: Callable[[], float] = time.perf_counter,
+    *,
+    clear_m: float,
 ) -> tuple[np.ndarray | None, str]:
     """A collision-free thumb path (k, 3) from q_start's thumb joints to q_goal's: the direct
-    segment when it is free, else RRT* within budget_s; (None, why) when there is none."""
+    segment when it is free, else RRT* within budget_s; (None, why) when there is none. A
+    thumb that touches something at q_start first backs off (`_free_start`; `clear_m`, the
+    touch tolerance, is how clear a back-out leaves it)."""
     problem = thumb_problem(model, probes, world, q_start, q_goal)
     here, goal = problem.start, problem.goal
     assert problem.edges_valid is not None and goal is not None
     if not bool(problem.state_valid(goal[None])[0]):
         return None, "the thumb's pre-shape touches something"
-    start, backed_off, why = _free_start(model, problem)
+    start, backed_off, why = _free_start(model, probes, world, q_start, problem, clear_m)
     if start is None:
         return None, why
     if backed_off:
@@ -424,6 +455,8 @@ def direct_thumb_paths(
     world: ContactWorld,
     q_start: np.ndarray,
     q_goals: Sequence[np.ndarray],
+    *,
+    clear_m: float,
 ) -> list[np.ndarray | None]:
     """Per goal (7 actuated joints each), the path `thumb_path` answers without a search: the
     direct segment from the thumb's free start to the goal's thumb joints when the goal and
@@ -437,7 +470,7 @@ def direct_thumb_paths(
     problem = thumb_problem(model, probes, world, q_start, q_goals[0])
     assert problem.edges_valid is not None
     here = problem.start
-    start, backed_off, _ = _free_start(model, problem)
+    start, backed_off, _ = _free_start(model, probes, world, q_start, problem, clear_m)
     out: list[np.ndarray | None] = [None] * len(goals)
     if start is None:
         return out
@@ -461,6 +494,52 @@ def thumb_back_off(problem: RRTStarProblem, closing: int, lower: float) -> np.nd
     states[:, closing] = np.maximum(opened, lower)
     ok = np.flatnonzero(problem.state_valid(states))
     return None if len(ok) == 0 else states[ok[0]]
+
+
+def _back_out_moves() -> np.ndarray:
+    """(k, 3) joint moves of the thumb, nearest first: every direction of {-1, 0, 1}^3 in
+    THUMB_BACK_OFF_STEP_RAD steps per joint, up to THUMB_BACK_OFF_MAX_RAD."""
+    dirs = np.array([d for d in itertools.product((-1, 0, 1), repeat=3) if any(d)], dtype=float)
+    steps = THUMB_BACK_OFF_STEP_RAD * np.arange(
+        1, round(THUMB_BACK_OFF_MAX_RAD / THUMB_BACK_OFF_STEP_RAD) + 1
+    )
+    moves = (steps[:, None, None] * dirs[None]).reshape(-1, 3)
+    return moves[np.argsort(np.linalg.norm(moves, axis=1), kind="stable")]
+
+
+_BACK_OUT_MOVES = _back_out_moves()
+# Along a back-out the thumb's deepest probe may not go deeper by more than this (the gaps'
+# arithmetic, not a touch).
+_BACK_OUT_SLACK_M = 1e-5
+
+
+def thumb_back_out(
+    gaps: Callable[[np.ndarray], np.ndarray],
+    start: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    clear_m: float,
+) -> np.ndarray | None:
+    """The nearest thumb state (3,) clear of everything by more than `clear_m` that a
+    straight move from `start` reaches while only coming out of what it touches: on the
+    move's states THUMB_EDGE_RESOLUTION_RAD apart the thumb's smallest gap (`thumb_gaps`)
+    never shrinks until it is free, and it stays free after. None when no move within
+    THUMB_BACK_OFF_MAX_RAD per joint does. The clearance is the planner's touch tolerance:
+    a thumb backed out only just free of the perceived surface touched the object again on
+    its way (random_urdfs/641 #8, halted twice). A thumb open at
+    its closing joint's lower limit (an approach halted on a touch) cannot back off along
+    it; pitch or roll may free it."""
+    start = np.asarray(start, dtype=np.float64)
+    states = np.clip(start + _BACK_OUT_MOVES, lower, upper)
+    for i in np.flatnonzero(gaps(states) > clear_m):
+        end = states[i]
+        pieces = max(1, math.ceil(float(np.linalg.norm(end - start)) / THUMB_EDGE_RESOLUTION_RAD))
+        g = gaps(start + np.linspace(0.0, 1.0, pieces + 1)[:, None] * (end - start))
+        free = g > 0.0
+        first = int(np.argmax(free))
+        if free[first:].all() and np.all(np.diff(g[: first + 1]) >= -_BACK_OUT_SLACK_M):
+            return end
+    return None
 
 
 def _thumb(
@@ -504,7 +583,7 @@ def _thumb(
     # searched. Searched in rank order alone, two or three pre-shapes behind the object (a
     # bar's far side) spent the whole budget in RRT* and left free ones unchecked.
     if clock() < deadline:
-        ranked = _with_direct(model, probes, world, job.q_start, ranked)
+        ranked = _with_direct(model, probes, world, job.q_start, ranked, prm.touch_tolerance_m)
     with_path = sum(c.path is not None for c in ranked)
     # The rest come back without a path (None), for the selection to search should it come
     # to them (`path_for`).
@@ -522,7 +601,16 @@ def _thumb(
             continue
         share = left if k == len(ranked) - 1 else min(left, THUMB_SEARCH_SHARE * job.budget_s)
         path, why = thumb_path(
-            model, probes, world, job.q_start, cand.q_preshape, prm.rrt, share, job.seed + k, clock
+            model,
+            probes,
+            world,
+            job.q_start,
+            cand.q_preshape,
+            prm.rrt,
+            share,
+            job.seed + k,
+            clock,
+            clear_m=prm.touch_tolerance_m,
         )
         if path is None:
             notes.append(why)
@@ -539,10 +627,13 @@ def _with_direct(
     world: ContactWorld,
     q_start: np.ndarray,
     cands: Sequence[Candidate],
+    clear_m: float,
 ) -> list[Candidate]:
     """`cands`, each marked `direct_checked`, with its direct segment as its path where the
     segment is free (one `direct_thumb_paths` batch)."""
-    direct = direct_thumb_paths(model, probes, world, q_start, [c.q_preshape for c in cands])
+    direct = direct_thumb_paths(
+        model, probes, world, q_start, [c.q_preshape for c in cands], clear_m=clear_m
+    )
     return [
         dataclasses.replace(c, path=c.path if p is None else readonly(p), direct_checked=True)
         for c, p in zip(cands, direct, strict=True)
@@ -568,6 +659,7 @@ def with_direct_paths(
         state.world_for(job.problem),
         job.q_start,
         [cands[k] for k in todo],
+        job.params.touch_tolerance_m,
     )
     for k, c in zip(todo, checked, strict=True):
         out[k] = c
@@ -596,5 +688,6 @@ def path_for(
         budget_s,
         job.seed,
         clock,
+        clear_m=job.params.touch_tolerance_m,
     )
     return None if path is None else dataclasses.replace(cand, path=readonly(path))

@@ -299,6 +299,7 @@ def test_a_thumb_resting_on_the_object_backs_off_the_way_it_came() -> None:
         SETTINGS.planning.rrt,
         budget_s=1.0,
         seed=0,
+        clear_m=TOL,
     )
     assert path is not None, why
     assert np.allclose(path[0], resting[:3]) and np.allclose(path[-1], MODEL.neutral()[:3])

@@ -406,6 +406,7 @@ def test_the_selection_searches_no_thumb_whose_direct_segment_is_free(
             job.params.rrt,
             0.0,
             job.seed,
+            clear_m=job.params.touch_tolerance_m,
         )
         searched.append(direct)
         return path_for(state, job, cand, budget_s, clock)

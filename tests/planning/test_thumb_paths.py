@@ -17,11 +17,13 @@ from hypothesis import strategies as st
 
 from planning.finger_jobs import (
     THUMB,
+    THUMB_BACK_OFF_MAX_RAD,
     THUMB_CLOSING_JOINT,
     THUMB_EDGE_RESOLUTION_RAD,
     FingerJob,
     direct_thumb_paths,
     run_finger_job,
+    thumb_back_out,
     thumb_path,
     thumb_valid,
     with_direct_paths,
@@ -86,7 +88,12 @@ def test_the_batch_answers_as_each_segment_checked_on_its_own(goals: list[tuple]
     start = MODEL.neutral()[IDX]
     thumbs = np.array(goals, dtype=np.float64)
     paths = direct_thumb_paths(
-        MODEL, STATE.probes[THUMB], WORLD, MODEL.neutral(), [goal_q(g) for g in thumbs]
+        MODEL,
+        STATE.probes[THUMB],
+        WORLD,
+        MODEL.neutral(),
+        [goal_q(g) for g in thumbs],
+        clear_m=PARAMS.touch_tolerance_m,
     )
     assert len(paths) == len(thumbs)
     for g, path in zip(thumbs, paths, strict=True):
@@ -106,7 +113,12 @@ def test_direct_paths_against_the_true_cylinder() -> None:
     thumbs = lo + rng.uniform(size=(40, 3)) * (hi - lo)
     start = MODEL.neutral()[IDX]
     paths = direct_thumb_paths(
-        MODEL, STATE.probes[THUMB], WORLD, MODEL.neutral(), [goal_q(g) for g in thumbs]
+        MODEL,
+        STATE.probes[THUMB],
+        WORLD,
+        MODEL.neutral(),
+        [goal_q(g) for g in thumbs],
+        clear_m=PARAMS.touch_tolerance_m,
     )
     clear = crossing = 0
     for g, path in zip(thumbs, paths, strict=True):
@@ -135,11 +147,21 @@ def test_a_thumb_resting_on_the_object_starts_its_direct_paths_backed_off() -> N
             break
     assert start is not None, "the closing thumb never enters the cylinder"
     goals = [goal_q(MODEL.neutral()[IDX]), goal_q(np.array([0.3, 0.0, 0.2]))]
-    batch = direct_thumb_paths(MODEL, STATE.probes[THUMB], WORLD, start, goals)
+    batch = direct_thumb_paths(
+        MODEL, STATE.probes[THUMB], WORLD, start, goals, clear_m=PARAMS.touch_tolerance_m
+    )
     assert batch[0] is not None  # opening the thumb again is free once it is backed off
     for goal, path in zip(goals, batch, strict=True):
         one, _ = thumb_path(
-            MODEL, STATE.probes[THUMB], WORLD, start, goal, SETTINGS.planning.rrt, 0.0, 0
+            MODEL,
+            STATE.probes[THUMB],
+            WORLD,
+            start,
+            goal,
+            SETTINGS.planning.rrt,
+            0.0,
+            0,
+            clear_m=PARAMS.touch_tolerance_m,
         )
         assert (path is None) == (one is None)
         if path is None:
@@ -149,6 +171,86 @@ def test_a_thumb_resting_on_the_object_starts_its_direct_paths_backed_off() -> N
         backed = goal_q(path[1])
         assert backed[THUMB_CLOSING_JOINT] < start[THUMB_CLOSING_JOINT]
         assert capsule_gap(backed, TRUTH, LINKS) > 0.0
+
+
+def test_an_open_thumb_pressed_on_the_object_backs_out_by_its_pitch() -> None:
+    """The thumb open at its closing joint's lower limit, pressed 3.5 mm into a small
+    cylinder by its pitch (an approach halted on a touch, random_urdfs/641 #8): opening the
+    closing joint cannot free it. Its path must first come out of the true cylinder, its
+    capsules' gap never shrinking, to clear of it, and stay clear after. Truth: the analytic
+    cylinder against the thumb's capsules posed by FK."""
+    tip = MODEL.fingers[THUMB].tip_frame
+
+    def pitched(p: float) -> np.ndarray:
+        q = MODEL.neutral()
+        q[IDX[2]] = p
+        return q
+
+    start = pitched(0.19)
+    assert start[THUMB_CLOSING_JOINT] == MODEL.lower_act[THUMB_CLOSING_JOINT]
+    ahead = MODEL.frame_position(start, tip) - MODEL.frame_position(pitched(0.17), tip)
+    ahead /= np.linalg.norm(ahead)
+    prim, truth = cylinder(
+        MODEL.frame_position(start, tip) + 0.026 * ahead, radius=0.012, height=0.04
+    )
+    assert -0.004 < capsule_gap(start, truth, LINKS) < -0.003  # pressed in, as meant
+    path, why = thumb_path(
+        MODEL,
+        STATE.probes[THUMB],
+        STATE.world_for(problem(prim)),
+        start,
+        MODEL.neutral(),
+        SETTINGS.planning.rrt,
+        0.0,  # no search: the back-out and the direct segment must do
+        0,
+        clear_m=PARAMS.touch_tolerance_m,
+    )
+    assert path is not None, why
+    assert np.allclose(path[0], start[IDX]) and np.allclose(path[-1], MODEL.neutral()[IDX])
+    gaps = [
+        capsule_gap(goal_q(path[0] + s * (path[1] - path[0])), truth, LINKS)
+        for s in np.linspace(0.0, 1.0, 25)
+    ]
+    assert np.all(np.diff(gaps) >= -1e-5), np.round(gaps, 5)
+    assert gaps[-1] > 0.0
+    for a, b in itertools.pairwise(path[1:]):
+        assert truth_gap(a, b, truth) > 0.0
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    direction=st.tuples(*[st.floats(-1.0, 1.0)] * 3).filter(lambda v: np.linalg.norm(v) > 0.2),
+    half=st.floats(0.02, 0.2),
+    depth=st.floats(0.05, 1.0),
+    side=st.sampled_from([-1.0, 1.0]),
+    clear=st.floats(0.0, 0.01),
+)
+def test_a_back_out_never_goes_deeper_into_what_the_thumb_touches(
+    direction, half, depth, side, clear
+) -> None:
+    """A slab of joint space the start lies in, `depth` of the way from a face to its
+    middle. When it is thin, the lattice's moves reach its far face as soon as its near one,
+    and a move across it goes deeper first. Truth, analytic (the slab's gap is exact and
+    1-Lipschitz): along a back-out, densely sampled, the thumb is never deeper than at its
+    start by more than half the check's step (what any check at that resolution can miss),
+    and its end is clear by more than `clear`."""
+    n = np.asarray(direction, dtype=float)
+    n /= np.linalg.norm(n)
+    start = np.zeros(3)
+    offset = -side * half * (1.0 - depth)  # the start lies on `side` of the middle
+
+    def gaps(q: np.ndarray) -> np.ndarray:
+        return np.abs(np.atleast_2d(q) @ n - offset) - half
+
+    lower, upper = np.full(3, -2.0), np.full(3, 2.0)
+    out = thumb_back_out(gaps, start, lower, upper, clear)
+    # One exists: straight towards the nearer face, each joint at the bound, the thumb gets
+    # 0.6 * |n|_1 >= 0.6 along n, past any slab here.
+    assert out is not None
+    along = gaps(start + np.linspace(0.0, 1.0, 2001)[:, None] * (out - start))
+    assert along.min() >= along[0] - THUMB_EDGE_RESOLUTION_RAD / 2 - 1e-9
+    assert along[-1] > clear
+    assert np.abs(out - start).max() <= THUMB_BACK_OFF_MAX_RAD + 1e-9
 
 
 def test_pre_shapes_behind_the_object_do_not_starve_the_free_ones() -> None:
@@ -199,7 +301,14 @@ def test_a_goal_in_contact_has_no_direct_path_though_the_way_to_it_is_free() -> 
     assert len(refused) and refused[0] > 0 and lo <= yaws[0]
     touch, before = goal_q(states[refused[0]]), goal_q(states[refused[0] - 1])
     assert -0.002 < capsule_gap(touch, TRUTH, LINKS) < 0.005
-    paths = direct_thumb_paths(MODEL, STATE.probes[THUMB], WORLD, MODEL.neutral(), [touch, before])
+    paths = direct_thumb_paths(
+        MODEL,
+        STATE.probes[THUMB],
+        WORLD,
+        MODEL.neutral(),
+        [touch, before],
+        clear_m=PARAMS.touch_tolerance_m,
+    )
     assert paths[0] is None
     assert paths[1] is not None and np.allclose(paths[1][-1], before[IDX])
 
