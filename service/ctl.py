@@ -256,6 +256,11 @@ def report_failure(verb: str, event: Mapping[str, Any], side: str) -> None:
             )
         else:
             err(guidance + f", then {verb} again")
+    elif event.get("event") == "gave_up" and _release_first(event):
+        err(
+            "the fingers moved and may rest on the object: release the grip first "
+            "(graspctl release) before moving the hand, or the hand drags it along"
+        )
 
 
 def _release_first(event: Mapping[str, Any]) -> bool:
@@ -333,6 +338,8 @@ def event_line(event: Mapping[str, Any], side: str, with_id: bool = False) -> st
         if guidance and _release_first(event):
             guidance = "release first and ask again; if still out of reach, " + guidance
         line += f" -> {guidance}" if guidance else ""
+    elif event.get("event") == "gave_up" and _release_first(event):
+        line += " -> release first before moving the hand"
     return line
 
 

@@ -198,7 +198,7 @@ def _say(event: dict, t0: float) -> None:
         "device_back",
     ):
         extra = str(event.get("detail") or event.get("reason") or event.get("kind") or "")
-        if kind == "out_of_reach" and event.get("release_first") is True:
+        if kind in ("out_of_reach", "gave_up") and event.get("release_first") is True:
             extra += " (release the grip and ask again before moving the hand)"
     print(f"  {time.monotonic() - t0:6.2f} s  {kind:<14} {extra}")
 

@@ -506,10 +506,14 @@ class Supervisor:
         return [self._event("replanning on the next scene", why=why)]
 
     def _give_up(self, why: str) -> list[Action]:
-        """End the grasp where the hand is (it holds), and say why."""
+        """End the grasp where the hand is (it holds), and say why; `release_first` as for
+        `out_of_reach`: a grasp that gives up after its fingers moved (an approach halted on
+        the object, a failed closing) may leave them resting on it, and a hand moved so drags
+        it along."""
         cid = self.command_id
+        moved = self._fingers_moved
         self._reset(Mode.IDLE)
-        gave_up = self._event("gave_up", cid=cid, reason=why)
+        gave_up = self._event("gave_up", cid=cid, reason=why, release_first=moved)
         return [Action("hold"), gave_up, Action("seed", None)]
 
     def on_action_failed(self, kind: str, detail: str) -> list[Action]:

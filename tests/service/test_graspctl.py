@@ -379,6 +379,24 @@ def test_out_of_reach_after_the_fingers_moved_says_to_release_first(
     )
 
 
+def test_a_grasp_given_up_after_the_fingers_moved_says_to_release_before_moving(
+    graspctl_bin: Path, loopback_endpoint: str, daemon: StandIn
+) -> None:
+    daemon.script = lambda verb, body: [
+        event("gave_up", body["id"], mode="idle", reason="no grasp", release_first=True),
+    ]
+    out = graspctl(graspctl_bin, loopback_endpoint, "grasp", "--wait")
+    assert out.returncode == 1, out.stderr
+    assert "release the grip first (graspctl release) before moving the hand" in out.stderr
+    assert "-> release first before moving the hand" in out.stdout
+    daemon.script = lambda verb, body: [
+        event("gave_up", body["id"], mode="idle", reason="no grasp", release_first=False),
+    ]
+    out = graspctl(graspctl_bin, loopback_endpoint, "grasp", "--wait")
+    assert out.returncode == 1, out.stderr
+    assert "release the grip" not in out.stderr and "-> release" not in out.stdout, out
+
+
 def test_grasp_wait_times_out_with_exit_4(
     graspctl_bin: Path, loopback_endpoint: str, daemon: StandIn
 ) -> None:

@@ -138,6 +138,37 @@ def test_failed_plans_are_retried_with_more_relaxation_on_new_scenes_then_given_
     assert gave_up["id"] == "g1"  # a waiting client hears the end of its own grasp
 
 
+def test_a_grasp_given_up_after_its_fingers_moved_says_to_release_first() -> None:
+    """A grasp that gives up with its fingers where a halted approach left them (they may
+    rest on the object) says `release_first`, as the out-of-reach advice does; one that gave
+    up before any finger moved, and one asked after a release, do not. Nothing opens."""
+    failure = NoFeasibleGrasp("nothing fits")
+
+    def give_up(s: Supervisor, data: dict, t: int, moved: bool) -> dict:
+        for k in range(SUP.max_replans + 1):
+            if moved and k == 0:  # the first plan's approach starts and halts on a touch
+                s.on_plan(data["attempt"], plan(), t)
+                acts = s.on_control(event(EventKind.UNEXPECTED_CONTACT, "thumb"), t + MS)
+            else:
+                acts = s.on_plan(data["attempt"], failure, t)
+            if k < SUP.max_replans:
+                (p,) = [a for a in [*acts, *s.on_scene(scene(), t + 2 * MS)] if a.kind == "plan"]
+                data = p.data
+            t += 3 * MS
+        assert s.mode == Mode.IDLE and "open" not in kinds(acts)
+        (e,) = [a.data for a in acts if a.kind == "event" and a.data["event"] == "gave_up"]
+        return e
+
+    s = sup()
+    assert give_up(s, to_planning(s), 2 * MS, moved=False)["release_first"] is False
+    s = sup()
+    assert give_up(s, to_planning(s), 2 * MS, moved=True)["release_first"] is True
+    s.on_command(command("release"), 40 * MS)
+    s.on_control(event(EventKind.TARGET_REACHED), 41 * MS)
+    assert s.mode == Mode.IDLE
+    assert give_up(s, to_planning(s, 42 * MS), 44 * MS, moved=False)["release_first"] is False
+
+
 def test_out_of_reach_is_reported_with_the_offset_not_retried() -> None:
     s = sup()
     data = to_planning(s)
