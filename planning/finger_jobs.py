@@ -26,6 +26,7 @@ import dataclasses
 import itertools
 import math
 import time
+from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -392,12 +393,42 @@ def _free_start(
     closing = list(model.fingers[THUMB].actuated_index).index(THUMB_CLOSING_JOINT)
     backed_off = thumb_back_off(problem, closing, model.lower_act[THUMB_CLOSING_JOINT])
     if backed_off is None:
-        gaps = thumb_gaps(model, probes, world, np.asarray(q_start, dtype=np.float64))
-        backed_off = thumb_back_out(gaps, start, problem.lower, problem.upper, clear_m)
+        backed_off = _backed_out(model, probes, world, q_start, problem, clear_m)
     if backed_off is None:
         why = "the thumb touches something at its current joints, and no move of them within "
         return None, False, f"{why}{THUMB_BACK_OFF_MAX_RAD:.1f} rad comes out of it"
     return backed_off, True, ""
+
+
+# The thumb's back-out from one start in one world, kept for the many path queries a plan
+# makes from it (the job's per candidate, its direct batch, the selection's, the fallback's):
+# each costs 6-10 ms when it searches the whole lattice. An entry holds its world, so the
+# world's id is not reused while the entry is here.
+_BACK_OUT_MEMO: OrderedDict[tuple, tuple[ContactWorld, np.ndarray | None]] = OrderedDict()
+_BACK_OUT_MEMO_SIZE = 8
+
+
+def _backed_out(
+    model: HandModel,
+    probes: FingerProbes,
+    world: ContactWorld,
+    q_start: np.ndarray,
+    problem: RRTStarProblem,
+    clear_m: float,
+) -> np.ndarray | None:
+    """`thumb_back_out` from q_start's thumb joints in `world`, computed once per start."""
+    q = np.asarray(q_start, dtype=np.float64)
+    key = (id(world), q.tobytes(), float(clear_m))
+    hit = _BACK_OUT_MEMO.get(key)
+    if hit is not None and hit[0] is world:
+        _BACK_OUT_MEMO.move_to_end(key)
+        return hit[1]
+    gaps = thumb_gaps(model, probes, world, q)
+    out = thumb_back_out(gaps, problem.start, problem.lower, problem.upper, clear_m)
+    _BACK_OUT_MEMO[key] = (world, out)
+    while len(_BACK_OUT_MEMO) > _BACK_OUT_MEMO_SIZE:
+        _BACK_OUT_MEMO.popitem(last=False)
+    return out
 
 
 def _path_from(here: np.ndarray, backed_off: bool, path: np.ndarray) -> np.ndarray:
@@ -508,6 +539,7 @@ def _back_out_moves() -> np.ndarray:
 
 
 _BACK_OUT_MOVES = _back_out_moves()
+_BACK_OUT_CHUNK = 26  # moves per gap batch: one step in every direction
 # Along a back-out the thumb's deepest probe may not go deeper by more than this (the gaps'
 # arithmetic, not a touch).
 _BACK_OUT_SLACK_M = 1e-5
@@ -530,15 +562,19 @@ def thumb_back_out(
     its closing joint's lower limit (an approach halted on a touch) cannot back off along
     it; pitch or roll may free it."""
     start = np.asarray(start, dtype=np.float64)
-    states = np.clip(start + _BACK_OUT_MOVES, lower, upper)
-    for i in np.flatnonzero(gaps(states) > clear_m):
-        end = states[i]
-        pieces = max(1, math.ceil(float(np.linalg.norm(end - start)) / THUMB_EDGE_RESOLUTION_RAD))
-        g = gaps(start + np.linspace(0.0, 1.0, pieces + 1)[:, None] * (end - start))
-        free = g > 0.0
-        first = int(np.argmax(free))
-        if free[first:].all() and np.all(np.diff(g[: first + 1]) >= -_BACK_OUT_SLACK_M):
-            return end
+    # Nearest first, a ring of moves at a time: the nearest ring usually has the answer, and
+    # the whole lattice costs 6 ms of gaps.
+    for chunk in np.array_split(_BACK_OUT_MOVES, len(_BACK_OUT_MOVES) // _BACK_OUT_CHUNK):
+        states = np.clip(start + chunk, lower, upper)
+        for end in states[gaps(states) > clear_m]:
+            pieces = max(
+                1, math.ceil(float(np.linalg.norm(end - start)) / THUMB_EDGE_RESOLUTION_RAD)
+            )
+            g = gaps(start + np.linspace(0.0, 1.0, pieces + 1)[:, None] * (end - start))
+            free = g > 0.0
+            first = int(np.argmax(free))
+            if free[first:].all() and np.all(np.diff(g[: first + 1]) >= -_BACK_OUT_SLACK_M):
+                return end
     return None
 
 
