@@ -164,6 +164,18 @@ class ContactWorld:
             g = np.minimum(g, plane.min(axis=1))
         return g
 
+    def probe_gaps(self, points: np.ndarray, radius: np.ndarray) -> np.ndarray:
+        """(n, m) every probe's gap to the target or the environment, whichever is nearer
+        (`_probe_gaps`: inside a part it reads -radius, however deep): what a move that must
+        not go deeper into anything watches, probe by probe."""
+        g = _probe_gaps(self.target, self.target_lo, self.target_hi, points, radius)
+        if self.obstacles is not None:
+            o = _probe_gaps(self.obstacles, self.obstacles_lo, self.obstacles_hi, points, radius)
+            g = np.minimum(g, o)
+        if self.plane_normal is not None:
+            g = np.minimum(g, points @ self.plane_normal + self.plane_offset - radius[None, :])
+        return g
+
 
 # Below this many queries the BVH's flat bounded search beats its tree descent (measured on
 # the cylinder's 900 points: 0.07 against 0.28 ms for 5 queries, 0.57 against 0.33 for 200).
@@ -181,10 +193,18 @@ def _nearest_distance(bvh: BVH, queries: np.ndarray, reach_m: float) -> np.ndarr
 def _gaps(
     scene: CollisionScene, lo: np.ndarray, hi: np.ndarray, points: np.ndarray, radius: np.ndarray
 ) -> np.ndarray:
-    """(n,) the smallest surface gap of each configuration's (m) probes to the scene: <= 0
-    touches (at most -radius deep, as clearance is 0 inside a part). Probes outside the
-    scene's box grown by their radius get that box's distance instead, a lower bound that is
-    > 0, so a touch is never missed and the exact pass runs only near the scene."""
+    """(n,) the smallest surface gap of each configuration's (m) probes to the scene (see
+    `_probe_gaps`)."""
+    return _probe_gaps(scene, lo, hi, points, radius).min(axis=1)
+
+
+def _probe_gaps(
+    scene: CollisionScene, lo: np.ndarray, hi: np.ndarray, points: np.ndarray, radius: np.ndarray
+) -> np.ndarray:
+    """(n, m) the surface gap of each configuration's (m) probes to the scene: <= 0 touches
+    (at most -radius deep, as clearance is 0 inside a part). Probes outside the scene's box
+    grown by their radius get that box's distance instead, a lower bound that is > 0, so a
+    touch is never missed and the exact pass runs only near the scene."""
     n, m, _ = points.shape
     flat = points.reshape(-1, 3)
     r = np.broadcast_to(radius, (n, m)).reshape(-1)
@@ -194,7 +214,7 @@ def _gaps(
     gap = box_gap
     if len(near):
         gap[near] = scene.point_clearance(flat[near]) - r[near]
-    return gap.reshape(n, m).min(axis=1)
+    return gap.reshape(n, m)
 
 
 @dataclass(frozen=True, eq=False)

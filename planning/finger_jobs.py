@@ -26,7 +26,7 @@ import dataclasses
 import itertools
 import math
 import time
-from collections import OrderedDict
+import weakref
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -319,29 +319,33 @@ def thumb_valid(
 ) -> Callable[[np.ndarray], np.ndarray]:
     """(m, 3) thumb joints -> (m,) True where no thumb link touches the target or the
     environment (the other joints as q_template)."""
-    gaps = thumb_gaps(model, probes, world, q_template)
+    idx = np.array(model.fingers[THUMB].actuated_index)
 
     def valid(states: np.ndarray) -> np.ndarray:
-        return gaps(states) > 0.0
+        states = np.atleast_2d(states)
+        qs = np.tile(q_template, (len(states), 1))
+        qs[:, idx] = states
+        pts = probe_points(model, probes, qs)
+        return (world.target_gaps(pts, probes.radius) > 0.0) & (
+            world.environment_gaps(pts, probes.radius) > 0.0
+        )
 
     return valid
 
 
-def thumb_gaps(
+def thumb_probe_gaps(
     model: HandModel, probes: FingerProbes, world: ContactWorld, q_template: np.ndarray
 ) -> Callable[[np.ndarray], np.ndarray]:
-    """(m, 3) thumb joints -> (m,) the thumb's smallest surface gap to the target or the
-    environment (<= 0 touches; `closing._gaps`), the other joints as q_template."""
+    """(k, 3) thumb joints -> (k, m) each of the thumb's m probes' gap to the target or the
+    environment (`ContactWorld.probe_gaps`: <= 0 touches, -radius inside a part), the other
+    joints as q_template."""
     idx = np.array(model.fingers[THUMB].actuated_index)
 
     def gaps(states: np.ndarray) -> np.ndarray:
         states = np.atleast_2d(states)
         qs = np.tile(q_template, (len(states), 1))
         qs[:, idx] = states
-        pts = probe_points(model, probes, qs)
-        return np.minimum(
-            world.target_gaps(pts, probes.radius), world.environment_gaps(pts, probes.radius)
-        )
+        return world.probe_gaps(probe_points(model, probes, qs), probes.radius)
 
     return gaps
 
@@ -400,12 +404,13 @@ def _free_start(
     return backed_off, True, ""
 
 
-# The thumb's back-out from one start in one world, kept for the many path queries a plan
-# makes from it (the job's per candidate, its direct batch, the selection's, the fallback's):
-# each costs 6-10 ms when it searches the whole lattice. An entry holds its world, so the
-# world's id is not reused while the entry is here.
-_BACK_OUT_MEMO: OrderedDict[tuple, tuple[ContactWorld, np.ndarray | None]] = OrderedDict()
-_BACK_OUT_MEMO_SIZE = 8
+# The thumb's back-out from one start in one world, kept for the path queries that share
+# both within one process: the thumb job's per candidate and its direct batch (in a pool
+# worker), or the selection's `path_for` searches (in the planner's process). A search of the
+# whole lattice costs 6-10 ms. Weak keys: an entry goes with its world. Planning runs one
+# query at a time per process; the memo is not for threads.
+_BACK_OUTS: weakref.WeakKeyDictionary[ContactWorld, dict[tuple[bytes, float], np.ndarray | None]]
+_BACK_OUTS = weakref.WeakKeyDictionary()
 
 
 def _backed_out(
@@ -416,19 +421,18 @@ def _backed_out(
     problem: RRTStarProblem,
     clear_m: float,
 ) -> np.ndarray | None:
-    """`thumb_back_out` from q_start's thumb joints in `world`, computed once per start."""
+    """`thumb_back_out` from q_start's thumb joints in `world`, computed once per start (a
+    process has one hand model and one set of probes, so the world and the start decide)."""
     q = np.asarray(q_start, dtype=np.float64)
-    key = (id(world), q.tobytes(), float(clear_m))
-    hit = _BACK_OUT_MEMO.get(key)
-    if hit is not None and hit[0] is world:
-        _BACK_OUT_MEMO.move_to_end(key)
-        return hit[1]
-    gaps = thumb_gaps(model, probes, world, q)
-    out = thumb_back_out(gaps, problem.start, problem.lower, problem.upper, clear_m)
-    _BACK_OUT_MEMO[key] = (world, out)
-    while len(_BACK_OUT_MEMO) > _BACK_OUT_MEMO_SIZE:
-        _BACK_OUT_MEMO.popitem(last=False)
-    return out
+    memo = _BACK_OUTS.setdefault(world, {})
+    key = (q.tobytes(), float(clear_m))
+    if key not in memo:
+        gaps = thumb_probe_gaps(model, probes, world, q)
+        out = thumb_back_out(
+            gaps, -np.asarray(probes.radius), problem.start, problem.lower, problem.upper, clear_m
+        )
+        memo[key] = None if out is None else readonly(out)
+    return memo[key]
 
 
 def _path_from(here: np.ndarray, backed_off: bool, path: np.ndarray) -> np.ndarray:
@@ -528,52 +532,65 @@ def thumb_back_off(problem: RRTStarProblem, closing: int, lower: float) -> np.nd
 
 
 def _back_out_moves() -> np.ndarray:
-    """(k, 3) joint moves of the thumb, nearest first: every direction of {-1, 0, 1}^3 in
+    """(k, 3) joint moves of the thumb: every direction of {-1, 0, 1}^3 in
     THUMB_BACK_OFF_STEP_RAD steps per joint, up to THUMB_BACK_OFF_MAX_RAD."""
     dirs = np.array([d for d in itertools.product((-1, 0, 1), repeat=3) if any(d)], dtype=float)
     steps = THUMB_BACK_OFF_STEP_RAD * np.arange(
         1, round(THUMB_BACK_OFF_MAX_RAD / THUMB_BACK_OFF_STEP_RAD) + 1
     )
-    moves = (steps[:, None, None] * dirs[None]).reshape(-1, 3)
-    return moves[np.argsort(np.linalg.norm(moves, axis=1), kind="stable")]
+    return (steps[:, None, None] * dirs[None]).reshape(-1, 3)
 
 
 _BACK_OUT_MOVES = _back_out_moves()
-_BACK_OUT_CHUNK = 26  # moves per gap batch: one step in every direction
-# Along a back-out the thumb's deepest probe may not go deeper by more than this (the gaps'
-# arithmetic, not a touch).
+# Ends checked per gap batch, nearest first: the nearest few usually hold the answer, and the
+# whole lattice costs 6 ms of gaps.
+_BACK_OUT_CHUNK = 26
+# How much deeper than its shallowest so far a touching probe may read along a back-out (the
+# gaps' arithmetic, not a touch).
 _BACK_OUT_SLACK_M = 1e-5
+
+
+def comes_out(gaps: np.ndarray, floor: np.ndarray, slack_m: float = _BACK_OUT_SLACK_M) -> bool:
+    """Whether probe gaps (k, m) along a move, its start first, only come out of what they
+    touch: a probe once free stays free (so one free at the start never touches), and before
+    that it never reads deeper than its shallowest so far, nor at its `floor` (m,), the -radius
+    a probe reads anywhere inside a part, where depth cannot be told."""
+    free = gaps > 0.0
+    out = np.maximum.accumulate(free, axis=0)
+    shallowest = np.maximum.accumulate(gaps, axis=0)
+    rising = (gaps >= shallowest - slack_m) & (gaps > floor[None, :] + 1e-9)
+    return bool(np.all(np.where(out, free, rising)))
 
 
 def thumb_back_out(
     gaps: Callable[[np.ndarray], np.ndarray],
+    floor: np.ndarray,
     start: np.ndarray,
     lower: np.ndarray,
     upper: np.ndarray,
     clear_m: float,
 ) -> np.ndarray | None:
-    """The nearest thumb state (3,) clear of everything by more than `clear_m` that a
-    straight move from `start` reaches while only coming out of what it touches: on the
-    move's states THUMB_EDGE_RESOLUTION_RAD apart the thumb's smallest gap (`thumb_gaps`)
-    never shrinks until it is free, and it stays free after. None when no move within
-    THUMB_BACK_OFF_MAX_RAD per joint does. The clearance is the planner's touch tolerance:
-    a thumb backed out only just free of the perceived surface touched the object again on
-    its way (random_urdfs/641 #8, halted twice). A thumb open at
-    its closing joint's lower limit (an approach halted on a touch) cannot back off along
-    it; pitch or roll may free it."""
+    """The nearest thumb state (3,), in joint distance, that a straight move from `start`
+    reaches clear of everything by more than `clear_m`, coming out of what it touches
+    (`comes_out`, probe by probe on the move's states THUMB_EDGE_RESOLUTION_RAD apart;
+    `gaps`: (k, 3) states -> (k, m) probe gaps, `floor` (m,) their reading inside a part).
+    The moves are the lattice's, up to THUMB_BACK_OFF_MAX_RAD per joint, clipped to the
+    joint limits. None when none does. The clearance is the planner's touch tolerance: a
+    thumb backed out only just free of the perceived surface touched the object again on its
+    way (random_urdfs/641 #8)."""
     start = np.asarray(start, dtype=np.float64)
-    # Nearest first, a ring of moves at a time: the nearest ring usually has the answer, and
-    # the whole lattice costs 6 ms of gaps.
-    for chunk in np.array_split(_BACK_OUT_MOVES, len(_BACK_OUT_MOVES) // _BACK_OUT_CHUNK):
-        states = np.clip(start + chunk, lower, upper)
-        for end in states[gaps(states) > clear_m]:
+    ends = np.unique(np.clip(start + _BACK_OUT_MOVES, lower, upper), axis=0)
+    dist = np.linalg.norm(ends - start, axis=1)
+    keep = dist > 0.0
+    ends = ends[keep][np.argsort(dist[keep], kind="stable")]
+    for k in range(0, len(ends), _BACK_OUT_CHUNK):
+        batch = ends[k : k + _BACK_OUT_CHUNK]
+        for end in batch[gaps(batch).min(axis=1) > clear_m]:
             pieces = max(
                 1, math.ceil(float(np.linalg.norm(end - start)) / THUMB_EDGE_RESOLUTION_RAD)
             )
-            g = gaps(start + np.linspace(0.0, 1.0, pieces + 1)[:, None] * (end - start))
-            free = g > 0.0
-            first = int(np.argmax(free))
-            if free[first:].all() and np.all(np.diff(g[: first + 1]) >= -_BACK_OUT_SLACK_M):
+            along = start + np.linspace(0.0, 1.0, pieces + 1)[:, None] * (end - start)
+            if comes_out(gaps(along), floor):
                 return end
     return None
 
@@ -619,7 +636,9 @@ def _thumb(
     # searched. Searched in rank order alone, two or three pre-shapes behind the object (a
     # bar's far side) spent the whole budget in RRT* and left free ones unchecked.
     if clock() < deadline:
-        ranked = _with_direct(model, probes, world, job.q_start, ranked, prm.touch_tolerance_m)
+        ranked = _with_direct(
+            model, probes, world, job.q_start, ranked, clear_m=prm.touch_tolerance_m
+        )
     with_path = sum(c.path is not None for c in ranked)
     # The rest come back without a path (None), for the selection to search should it come
     # to them (`path_for`).
@@ -663,6 +682,7 @@ def _with_direct(
     world: ContactWorld,
     q_start: np.ndarray,
     cands: Sequence[Candidate],
+    *,
     clear_m: float,
 ) -> list[Candidate]:
     """`cands`, each marked `direct_checked`, with its direct segment as its path where the
@@ -695,7 +715,7 @@ def with_direct_paths(
         state.world_for(job.problem),
         job.q_start,
         [cands[k] for k in todo],
-        job.params.touch_tolerance_m,
+        clear_m=job.params.touch_tolerance_m,
     )
     for k, c in zip(todo, checked, strict=True):
         out[k] = c

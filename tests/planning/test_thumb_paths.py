@@ -12,6 +12,7 @@ import itertools
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -173,12 +174,10 @@ def test_a_thumb_resting_on_the_object_starts_its_direct_paths_backed_off() -> N
         assert capsule_gap(backed, TRUTH, LINKS) > 0.0
 
 
-def test_an_open_thumb_pressed_on_the_object_backs_out_by_its_pitch() -> None:
-    """The thumb open at its closing joint's lower limit, pressed 3.5 mm into a small
-    cylinder by its pitch (an approach halted on a touch, random_urdfs/641 #8): opening the
-    closing joint cannot free it. Its path must first come out of the true cylinder, its
-    capsules' gap never shrinking, to clear of it, and stay clear after. Truth: the analytic
-    cylinder against the thumb's capsules posed by FK."""
+def _pressed_open_thumb(depth_m: float = 0.026):
+    """The thumb open at its closing joint's lower limit, pitched 0.19 rad into a small
+    cylinder set ahead of its tip (an approach halted on a touch, random_urdfs/641 #8): the
+    start, and the cylinder (primitive, truth)."""
     tip = MODEL.fingers[THUMB].tip_frame
 
     def pitched(p: float) -> np.ndarray:
@@ -187,12 +186,22 @@ def test_an_open_thumb_pressed_on_the_object_backs_out_by_its_pitch() -> None:
         return q
 
     start = pitched(0.19)
-    assert start[THUMB_CLOSING_JOINT] == MODEL.lower_act[THUMB_CLOSING_JOINT]
     ahead = MODEL.frame_position(start, tip) - MODEL.frame_position(pitched(0.17), tip)
     ahead /= np.linalg.norm(ahead)
     prim, truth = cylinder(
-        MODEL.frame_position(start, tip) + 0.026 * ahead, radius=0.012, height=0.04
+        MODEL.frame_position(start, tip) + depth_m * ahead, radius=0.012, height=0.04
     )
+    return start, prim, truth
+
+
+def test_an_open_thumb_pressed_on_the_object_backs_out_though_its_yaw_cannot() -> None:
+    """Pressed 3.5 mm into the cylinder with its yaw already fully open, the thumb cannot
+    back off along its yaw. Its path must first come out of the true cylinder, its capsules'
+    gap never shrinking until they are clear (checked every 5 mrad), end clear of it, and
+    stay clear after; the yaw stays open. Truth: the analytic cylinder against the thumb's
+    capsules posed by FK."""
+    start, prim, truth = _pressed_open_thumb()
+    assert start[THUMB_CLOSING_JOINT] == MODEL.lower_act[THUMB_CLOSING_JOINT]
     assert -0.004 < capsule_gap(start, truth, LINKS) < -0.003  # pressed in, as meant
     path, why = thumb_path(
         MODEL,
@@ -207,50 +216,131 @@ def test_an_open_thumb_pressed_on_the_object_backs_out_by_its_pitch() -> None:
     )
     assert path is not None, why
     assert np.allclose(path[0], start[IDX]) and np.allclose(path[-1], MODEL.neutral()[IDX])
-    gaps = [
-        capsule_gap(goal_q(path[0] + s * (path[1] - path[0])), truth, LINKS)
-        for s in np.linspace(0.0, 1.0, 25)
-    ]
-    assert np.all(np.diff(gaps) >= -1e-5), np.round(gaps, 5)
-    assert gaps[-1] > 0.0
+    yaw = IDX.index(THUMB_CLOSING_JOINT)
+    assert path[1][yaw] == path[0][yaw]
+    n = max(2, math.ceil(float(np.linalg.norm(path[1] - path[0])) / 0.005) + 1)
+    gaps = np.array(
+        [
+            capsule_gap(goal_q(path[0] + s * (path[1] - path[0])), truth, LINKS)
+            for s in np.linspace(0.0, 1.0, n)
+        ]
+    )
+    clear = int(np.argmax(gaps > 0.0))
+    assert gaps[-1] > 0.0 and np.all(gaps[clear:] > 0.0)
+    assert np.all(np.diff(gaps[: clear + 1]) >= -1e-5), np.round(gaps, 5)
     for a, b in itertools.pairwise(path[1:]):
         assert truth_gap(a, b, truth) > 0.0
 
 
-@settings(max_examples=80, deadline=None)
+def test_the_back_out_is_each_clearance_its_own() -> None:
+    """The same start in the same world asked twice, with 1 mm then 12 mm of clearance:
+    each answer must clear the cylinder by its own clearance, and the first would not do
+    for the second, so one answer kept for both (the memo keyed too coarsely) fails. Truth:
+    the capsules' gap to the true cylinder, less the probes' 1.5 mm margin."""
+    start, prim, truth = _pressed_open_thumb()
+    world = STATE.world_for(problem(prim))
+
+    def back_out(clear: float) -> np.ndarray:
+        path, why = thumb_path(
+            MODEL,
+            STATE.probes[THUMB],
+            world,
+            start,
+            MODEL.neutral(),
+            SETTINGS.planning.rrt,
+            0.0,
+            0,
+            clear_m=clear,
+        )
+        assert path is not None, why
+        return goal_q(path[1])
+
+    first = back_out(0.001)
+    assert capsule_gap(first, truth, LINKS) > 0.001 - 0.0015
+    assert capsule_gap(first, truth, LINKS) < 0.012 - 0.0015  # the first would not do
+    assert capsule_gap(back_out(0.012), truth, LINKS) > 0.012 - 0.0015
+
+
+@settings(max_examples=100, deadline=None)
 @given(
     direction=st.tuples(*[st.floats(-1.0, 1.0)] * 3).filter(lambda v: np.linalg.norm(v) > 0.2),
     half=st.floats(0.02, 0.2),
-    depth=st.floats(0.05, 1.0),
+    depth=st.floats(0.0, 1.0),
     side=st.sampled_from([-1.0, 1.0]),
     clear=st.floats(0.0, 0.01),
+    floor=st.sampled_from([np.inf, 0.015]),
+    room=st.tuples(*[st.sampled_from([0.0, 0.1, 2.0])] * 6),
 )
 def test_a_back_out_never_goes_deeper_into_what_the_thumb_touches(
-    direction, half, depth, side, clear
+    direction, half, depth, side, clear, floor, room
 ) -> None:
     """A slab of joint space the start lies in, `depth` of the way from a face to its
-    middle. When it is thin, the lattice's moves reach its far face as soon as its near one,
-    and a move across it goes deeper first. Truth, analytic (the slab's gap is exact and
+    middle, read as a probe reads a part: exact, but -`floor` wherever it is deeper than
+    that. When it is thin, the lattice's moves reach its far face as soon as its near one,
+    and a move across it goes deeper first. Truth, analytic (the slab's true gap is exact and
     1-Lipschitz): along a back-out, densely sampled, the thumb is never deeper than at its
-    start by more than half the check's step (what any check at that resolution can miss),
-    and its end is clear by more than `clear`."""
+    start by more than half the check's step (what a check at that resolution can miss), its
+    end is clear by more than `clear`, within the joint limits (`room` from the start on each
+    side, 0 on a limit); a start as deep as the floor has none. With room to move, the
+    nearer face is always in reach (0.6 * |n|_1 >= 0.6 along n), so one exists."""
     n = np.asarray(direction, dtype=float)
     n /= np.linalg.norm(n)
     start = np.zeros(3)
     offset = -side * half * (1.0 - depth)  # the start lies on `side` of the middle
 
-    def gaps(q: np.ndarray) -> np.ndarray:
+    def truth(q: np.ndarray) -> np.ndarray:
         return np.abs(np.atleast_2d(q) @ n - offset) - half
 
-    lower, upper = np.full(3, -2.0), np.full(3, 2.0)
-    out = thumb_back_out(gaps, start, lower, upper, clear)
-    # One exists: straight towards the nearer face, each joint at the bound, the thumb gets
-    # 0.6 * |n|_1 >= 0.6 along n, past any slab here.
-    assert out is not None
-    along = gaps(start + np.linspace(0.0, 1.0, 2001)[:, None] * (out - start))
+    def read(q: np.ndarray) -> np.ndarray:
+        return np.maximum(truth(q), -floor)[:, None]
+
+    lower, upper = -np.asarray(room[:3]), np.asarray(room[3:])
+    out = thumb_back_out(read, np.array([-floor]), start, lower, upper, clear)
+    if truth(start)[0] <= -floor:
+        assert out is None
+        return
+    if np.all(lower <= -2.0) and np.all(upper >= 2.0):
+        assert out is not None
+    if out is None:
+        return
+    along = truth(start + np.linspace(0.0, 1.0, 2001)[:, None] * (out - start))
     assert along.min() >= along[0] - THUMB_EDGE_RESOLUTION_RAD / 2 - 1e-9
     assert along[-1] > clear
+    assert np.all(out >= lower - 1e-12) and np.all(out <= upper + 1e-12)
     assert np.abs(out - start).max() <= THUMB_BACK_OFF_MAX_RAD + 1e-9
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_the_back_out_is_the_nearest_move_that_clears(axis: int) -> None:
+    """A thick slab across one joint's axis, the start 0.07 rad inside its face: the nearest
+    move that clears it by 0.02 is that joint alone, 2 steps of 0.05 rad (0.10 > 0.09); every
+    move with another joint in it is longer. Truth: arithmetic."""
+    n = np.eye(3)[axis]
+
+    def read(q: np.ndarray) -> np.ndarray:
+        return (np.abs(np.atleast_2d(q) @ n - 0.33) - 0.4)[:, None]
+
+    out = thumb_back_out(
+        read, np.array([-np.inf]), np.zeros(3), -np.full(3, 2.0), np.full(3, 2.0), 0.02
+    )
+    assert out is not None
+    assert np.allclose(out, -0.10 * n)
+
+
+def test_a_back_out_that_frees_one_link_by_striking_another_is_none() -> None:
+    """Two probes: one in the object, freed only by raising the first joint past 0.03; one
+    clear, but with the table across that joint from 0.01 to 0.04 on its way. Every move
+    that frees the first strikes the second on the way (the smallest gap over both probes
+    still rises all along: -0.03, -0.013, -0.007, 0.01), so there is no back-out. Truth:
+    arithmetic on the two fields."""
+
+    def read(q: np.ndarray) -> np.ndarray:
+        x = np.atleast_2d(q)[:, 0]
+        return np.stack([x - 0.03, np.abs(x - 0.025) - 0.015], axis=1)
+
+    floor = np.full(2, -np.inf)
+    lim = np.full(3, 2.0)
+    assert thumb_back_out(read, floor, np.zeros(3), -lim, lim, 0.005) is None
 
 
 def test_pre_shapes_behind_the_object_do_not_starve_the_free_ones() -> None:
