@@ -407,7 +407,7 @@ def _free_start(
 # The thumb's back-out from one start in one world, kept for the path queries that share
 # both within one process: the thumb job's per candidate and its direct batch (in a pool
 # worker), or the selection's `path_for` searches (in the planner's process). A search of the
-# whole lattice costs 6-10 ms. Weak keys: an entry goes with its world. Planning runs one
+# whole lattice costs 6-13 ms. Weak keys: an entry goes with its world. Planning runs one
 # query at a time per process; the memo is not for threads.
 _BACK_OUTS: weakref.WeakKeyDictionary[ContactWorld, dict[tuple[bytes, float], np.ndarray | None]]
 _BACK_OUTS = weakref.WeakKeyDictionary()
