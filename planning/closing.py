@@ -156,22 +156,22 @@ class ContactWorld:
         return _gaps(self.target, self.target_lo, self.target_hi, points, radius)
 
     def environment_gaps(self, points: np.ndarray, radius: np.ndarray) -> np.ndarray:
-        g = np.full(points.shape[0], np.inf)
-        if self.obstacles is not None:
-            g = _gaps(self.obstacles, self.obstacles_lo, self.obstacles_hi, points, radius)
-        if self.plane_normal is not None:
-            plane = points @ self.plane_normal + self.plane_offset - radius[None, :]
-            g = np.minimum(g, plane.min(axis=1))
-        return g
+        """(n,) each configuration's smallest probe gap to the obstacles and the support."""
+        return self._environment_probe_gaps(points, radius).min(axis=1)
 
     def probe_gaps(self, points: np.ndarray, radius: np.ndarray) -> np.ndarray:
         """(n, m) every probe's gap to the target or the environment, whichever is nearer
         (`_probe_gaps`: inside a part it reads -radius, however deep): what a move that must
         not go deeper into anything watches, probe by probe."""
-        g = _probe_gaps(self.target, self.target_lo, self.target_hi, points, radius)
+        return np.minimum(
+            _probe_gaps(self.target, self.target_lo, self.target_hi, points, radius),
+            self._environment_probe_gaps(points, radius),
+        )
+
+    def _environment_probe_gaps(self, points: np.ndarray, radius: np.ndarray) -> np.ndarray:
+        g = np.full(points.shape[:2], np.inf)
         if self.obstacles is not None:
-            o = _probe_gaps(self.obstacles, self.obstacles_lo, self.obstacles_hi, points, radius)
-            g = np.minimum(g, o)
+            g = _probe_gaps(self.obstacles, self.obstacles_lo, self.obstacles_hi, points, radius)
         if self.plane_normal is not None:
             g = np.minimum(g, points @ self.plane_normal + self.plane_offset - radius[None, :])
         return g

@@ -322,15 +322,27 @@ def thumb_valid(
     idx = np.array(model.fingers[THUMB].actuated_index)
 
     def valid(states: np.ndarray) -> np.ndarray:
-        states = np.atleast_2d(states)
-        qs = np.tile(q_template, (len(states), 1))
-        qs[:, idx] = states
-        pts = probe_points(model, probes, qs)
+        pts = _thumb_probe_points(model, probes, q_template, idx, states)
         return (world.target_gaps(pts, probes.radius) > 0.0) & (
             world.environment_gaps(pts, probes.radius) > 0.0
         )
 
     return valid
+
+
+def _thumb_probe_points(
+    model: HandModel,
+    probes: FingerProbes,
+    q_template: np.ndarray,
+    idx: np.ndarray,
+    states: np.ndarray,
+) -> np.ndarray:
+    """(k, m, 3) the thumb's probes at (k, 3) thumb joints (actuated columns `idx`), the
+    other joints as q_template."""
+    states = np.atleast_2d(states)
+    qs = np.tile(q_template, (len(states), 1))
+    qs[:, idx] = states
+    return probe_points(model, probes, qs)
 
 
 def thumb_probe_gaps(
@@ -342,10 +354,8 @@ def thumb_probe_gaps(
     idx = np.array(model.fingers[THUMB].actuated_index)
 
     def gaps(states: np.ndarray) -> np.ndarray:
-        states = np.atleast_2d(states)
-        qs = np.tile(q_template, (len(states), 1))
-        qs[:, idx] = states
-        return world.probe_gaps(probe_points(model, probes, qs), probes.radius)
+        pts = _thumb_probe_points(model, probes, q_template, idx, states)
+        return world.probe_gaps(pts, probes.radius)
 
     return gaps
 

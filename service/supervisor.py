@@ -511,9 +511,8 @@ class Supervisor:
         the object, a failed closing) may leave them resting on it, and a hand moved so drags
         it along."""
         cid = self.command_id
-        moved = self._fingers_moved
         self._reset(Mode.IDLE)
-        gave_up = self._event("gave_up", cid=cid, reason=why, release_first=moved)
+        gave_up = self._event("gave_up", cid=cid, reason=why, release_first=self._fingers_moved)
         return [Action("hold"), gave_up, Action("seed", None)]
 
     def on_action_failed(self, kind: str, detail: str) -> list[Action]:
