@@ -453,6 +453,7 @@ class SimSettings:
     hand_base_nominal_m: Vec3 = field(metadata=bounds(ge=-2.0, le=2.0))
     table_size_m: Vec3 = field(metadata=bounds(gt=0.0, le=5.0))
     finger_friction: float = field(metadata=bounds(ge=0.0, le=10.0))
+    finger_spinning_friction_m: float = field(metadata=bounds(ge=0.0, le=0.02))
     object_friction: float = field(metadata=bounds(ge=0.0, le=10.0))
     table_friction: float = field(metadata=bounds(ge=0.0, le=10.0))
     friction_anchor: bool

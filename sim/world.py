@@ -166,6 +166,7 @@ class SimWorld:
                 self.hand,
                 i,
                 lateralFriction=s.sim.finger_friction,
+                spinningFriction=s.sim.finger_spinning_friction_m,
                 frictionAnchor=s.sim.friction_anchor,
                 **self._c,
             )

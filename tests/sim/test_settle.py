@@ -103,14 +103,18 @@ def test_an_object_set_down_into_the_hand_is_recorded_as_having_touched_it(
     settings: GraspdSettings,
 ) -> None:
     """A sphere set down 5 cm toward the palm from the nominal grasp centre overlaps the
-    fingers: pybullet pushes the two apart, and the fingers are knocked off their commands
-    (the truth here: the joint states against the targets, which the settling never reads)."""
-    world, _ = build_scene(
-        settings, SceneRequest(objects=("sphere",), offset_m=(0.0, 0.05, 0.0)), "tiny"
+    fingers: pybullet pushes the two apart (the truth here: a sphere set down on the level
+    table, touching nothing, stays where it was set; this one is pushed away, off the table)."""
+    offset = np.array([0.0, 0.05, 0.0])
+    world, placed = build_scene(
+        settings, SceneRequest(objects=("sphere",), offset_m=tuple(offset)), "tiny"
     )
     try:
         assert world.settled is not None and world.settled.hand_touched
-        off = np.abs(world.hand_state().positions_rad - world.targets).max()
-        assert off > 0.1, off
+        nominal = world.world_T_hand_nominal
+        gc = np.asarray(settings.workspace.nominal_grasp_centre_m)
+        set_down = (nominal[:3, :3] @ gc + nominal[:3, 3] + offset)[:2]
+        moved = np.linalg.norm(world.object_pose(placed[0])[:2, 3] - set_down)
+        assert moved > 0.05, moved
     finally:
         world.close()
