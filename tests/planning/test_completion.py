@@ -222,14 +222,16 @@ def graspd_settings():
     return load_settings(env={})
 
 
-@pytest.mark.parametrize("yaw", [0.0, 1.8, 3.0, -1.2, -1.8])
+@pytest.mark.parametrize("yaw", [0.0, 1.8, -0.6, -1.2])
 def test_the_completed_duck_centres_on_the_simulators_duck(graspd_settings, yaw: float) -> None:
-    """pybullet_data's duck (no primitive fits it), at rest, seen by the front camera at five
-    yaws: the completed cloud's centroid lies within 8.5 mm (across the table) of the
-    simulator's centre of the duck, and at least 2 mm nearer it than the seen points'
-    centroid, which is off toward the camera. Measured at ten yaws once the duck was left to
-    come to rest: 1.3-8.3 mm completed against 10.5-14.6 mm seen (3.0 is the worst; at 1.2 a
-    cylinder fits it, and at 0.6 it is still rolling after 8 s)."""
+    """pybullet_data's duck (no primitive fits it), at rest clear of the hand, seen by the
+    front camera at four yaws: the completed cloud's centroid lies within 8.5 mm (across the
+    table) of the simulator's centre of the duck, and at least 2 mm nearer it than the seen
+    points' centroid, which is off toward the camera. Of ten yaws 0.6 apart, these are the
+    four where the duck comes to rest touching no part of the hand and no primitive fits it
+    (at 1.2 a cylinder fits it, at 0.6 it is still rolling after 8 s, and at 2.4, 3.0, -1.8
+    and -2.4 it is set down against the fingers, which the evaluation's layouts never are).
+    Measured: 1.9-6.0 mm completed against 10.6-11.7 mm seen."""
     from perception.pipeline import perceive
     from planning.collision import plane_to_hand
     from service.perceive_cli import hand_shape_for
@@ -241,6 +243,8 @@ def test_the_completed_duck_centres_on_the_simulators_duck(graspd_settings, yaw:
         settings, SceneRequest(objects=("duck.obj@0.0337",), yaw_rad=yaw), "tiny"
     )
     with world:
+        assert world.settled is not None and world.settled.at_rest
+        assert not world.settled.hand_touched
         world.step(50)
         shot = snapshot.take(world, "front")
         hand_T_world = np.linalg.inv(world.wrist_pose())
