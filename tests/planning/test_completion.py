@@ -225,7 +225,7 @@ def graspd_settings():
 @pytest.mark.parametrize("yaw", [0.0, 1.8, -0.6, -1.2])
 def test_the_completed_duck_centres_on_the_simulators_duck(graspd_settings, yaw: float) -> None:
     """pybullet_data's duck (no primitive fits it), at rest clear of the hand, seen by the
-    front camera at four yaws: the completed cloud's centroid lies within 8.5 mm (across the
+    front camera at four yaws: the completed cloud's centroid lies within 7 mm (across the
     table) of the simulator's centre of the duck, and at least 2 mm nearer it than the seen
     points' centroid, which is off toward the camera. Of ten yaws 0.6 apart, these are the
     four where the duck comes to rest touching no part of the hand and no primitive fits it
@@ -267,5 +267,5 @@ def test_the_completed_duck_centres_on_the_simulators_duck(graspd_settings, yaw:
 
     seen = across_the_table(target.points_hand.mean(axis=0))
     completed = across_the_table(done[0].mean(axis=0))
-    assert completed <= 0.0085
+    assert completed <= 0.007
     assert seen - completed >= 0.002

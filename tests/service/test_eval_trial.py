@@ -26,15 +26,26 @@ def _rose_m(result) -> float:
     return float(result.final_world_T_obj[2][3])
 
 
-def _assert_held(result, standing_z: float) -> None:
+def _assert_held(result, standing_z: float, tipped: bool = False) -> None:
+    """`tipped`: the object is known to tip in the grip, and then its centre may end higher
+    than the lift alone would put it; only the bound from below holds."""
     assert result.success, (result.failure, result.detail, result.events)
-    # Independent of the judge: the simulator says the object went up with the hand, by at
-    # least the lift less the slip bound. (No bound above: the block of seed 15 tips in the
-    # grip, 42-52 deg, and its centre ends 16-24 mm higher than the lift alone would put it.)
-    assert _rose_m(result) - standing_z >= LIFT - SETTINGS.eval.slip_bound_m
+    # Independent of the judge: the simulator says the object is up in the air by the lift.
+    rose = _rose_m(result) - standing_z
+    assert rose >= LIFT - SETTINGS.eval.slip_bound_m, rose
+    if not tipped:
+        assert rose <= LIFT + SETTINGS.eval.slip_bound_m, rose
     assert result.slip_mm is not None and result.slip_mm < 20.0
     assert result.timings_ms["first_frame_to_first_command"] > 0
     assert result.knocked_over is None
+
+
+# It is held now, tipped in the grip: 42 deg with point contacts, its frame 116.5 mm up after
+# the 100 mm lift; with the soft pads (`sim.finger_spinning_friction_m`) 52 deg and 124 mm,
+# having shifted 19 mm in the hand during the lift.
+HANGING_BLOCK = TrialSpec(
+    "block", "front", seed=15, offset_range_m=0.01, yaw_range_deg=15.0, shake=False
+)
 
 
 @pytest.mark.parametrize(
@@ -57,12 +68,7 @@ def _assert_held(result, standing_z: float) -> None:
         ),
         # Table 1's block from the front: the committed run's trial #15 was not lifted (its
         # thumb below the fingers: the block tipped out of the grip, `hanging_first`).
-        (
-            TrialSpec(
-                "block", "front", seed=15, offset_range_m=0.01, yaw_range_deg=15.0, shake=False
-            ),
-            0.055,
-        ),
+        (HANGING_BLOCK, 0.055),
         # The paper's lift protocol: 0.5 kg.
         (TrialSpec("cylinder", "front", seed=2, mass_kg=0.5, shake=False), 0.06),
         # Clutter: two more objects around the block (11 cm tall). Seed 1: seed 0's grasp
@@ -96,7 +102,7 @@ def _assert_held(result, standing_z: float) -> None:
 )
 def test_seeded_trials_of_each_kind_succeed(spec: TrialSpec, standing_z: float) -> None:
     result, _ = run_trial(SETTINGS, spec)
-    _assert_held(result, standing_z)
+    _assert_held(result, standing_z, tipped=spec == HANGING_BLOCK)
     if spec.shake:
         assert result.grade == "shaken"
     if spec.wrist == "planned":

@@ -24,7 +24,7 @@ def test_the_up_rotation_turns_that_axis_to_the_world_z(up: str) -> None:
 @pytest.mark.parametrize("up, height", [("+x", BLOCK[0]), ("-y", BLOCK[1]), ("+z", BLOCK[2])])
 def test_a_block_stood_on_a_face_is_as_tall_as_that_side(up: str, height: float) -> None:
     settings = load_settings(env={})
-    # 5 cm farther from the palm (the left hand's faces -y) than the nominal grasp centre:
+    # 5 cm farther from the palm (the left hand's palm faces -y) than the nominal grasp centre:
     # stood on -y the block is 11 cm long along the palm's normal, and at the centre its near
     # end is set down into the fingers, which jam it tilted.
     request = SceneRequest(objects=(f"block^{up}",), offset_m=(0.0, -0.05, 0.0))

@@ -104,7 +104,7 @@ def test_an_object_set_down_into_the_hand_is_recorded_as_having_touched_it(
 ) -> None:
     """A sphere set down 5 cm toward the palm from the nominal grasp centre overlaps the
     fingers: pybullet pushes the two apart (the truth here: a sphere set down on the level
-    table, touching nothing, stays where it was set; this one is pushed away, off the table)."""
+    table, touching nothing, stays where it was set; this one is pushed more than 5 cm away)."""
     offset = np.array([0.0, 0.05, 0.0])
     world, placed = build_scene(
         settings, SceneRequest(objects=("sphere",), offset_m=tuple(offset)), "tiny"

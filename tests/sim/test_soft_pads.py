@@ -98,6 +98,6 @@ def test_point_contacts_hold_no_twist(settings: GraspdSettings) -> None:
         ball = _ball_on_the_palm(world, settings.sim.object_friction)
         turned, _ = _twist_under_torque(world, ball, torque, 0.5)
     # Unresisted, the torque would turn it 829 deg in the 0.5 s (torque / inertia); it turns
-    # 700: the solver's lateral friction at the single point takes a little, the pad none.
+    # 700: the solver's lateral friction at the single point takes a little of it.
     free = np.degrees(0.5 * torque / (0.4 * BALL_MASS_KG * BALL_RADIUS_M**2) * 0.5**2)
     assert turned > 0.5 * free, (turned, free)
