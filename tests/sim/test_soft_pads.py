@@ -19,6 +19,7 @@ from sim.world import SimWorld
 
 BALL_RADIUS_M = 0.012
 BALL_MASS_KG = 0.2
+BALL_INERTIA = 0.4 * BALL_MASS_KG * BALL_RADIUS_M**2  # a solid ball's, about any axis
 # On the palm's collision box (config/urdf: its face off the palm at hand x = 15 mm, spanning
 # y -34..36 mm and z 20..112 mm), toward the pinky and the fingers, clear of the thumb's base.
 PALM_FACE_HAND = np.array([0.015, 0.015, 0.085])
@@ -82,11 +83,10 @@ def test_a_twist_past_the_torsional_friction_spins_the_ball_up_by_what_is_left(
     """Twice the bound: friction takes one bound, and the rest spins the ball up at
     torque / inertia (a solid ball: 2/5 m r^2)."""
     bound = _bound_nm(settings, settings.sim.finger_spinning_friction_m)
-    inertia = 0.4 * BALL_MASS_KG * BALL_RADIUS_M**2
     with SimWorld(settings, "tiny") as world:
         ball = _ball_on_the_palm(world, settings.sim.object_friction)
         _, spin = _twist_under_torque(world, ball, 2.0 * bound, 0.1)
-    assert spin == pytest.approx(bound / inertia * 0.1, rel=0.15)
+    assert spin == pytest.approx(bound / BALL_INERTIA * 0.1, rel=0.15)
 
 
 def test_point_contacts_hold_no_twist(settings: GraspdSettings) -> None:
@@ -99,5 +99,5 @@ def test_point_contacts_hold_no_twist(settings: GraspdSettings) -> None:
         turned, _ = _twist_under_torque(world, ball, torque, 0.5)
     # Unresisted, the torque would turn it 829 deg in the 0.5 s (torque / inertia); it turns
     # 700: the solver's lateral friction at the single point takes a little of it.
-    free = np.degrees(0.5 * torque / (0.4 * BALL_MASS_KG * BALL_RADIUS_M**2) * 0.5**2)
+    free = np.degrees(0.5 * torque / BALL_INERTIA * 0.5**2)
     assert turned > 0.5 * free, (turned, free)
